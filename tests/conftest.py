@@ -1,0 +1,43 @@
+"""Tests run in float64 (diffrax's practice): enable it before anything compiles."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import math  # noqa: E402
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import tsa_jax as T  # noqa: E402
+
+THETA0 = 5 * 2 * math.pi
+
+
+@pytest.fixture(scope="session")
+def rig():
+    return T.Rig.make(n=2, l0=0.5, m=0.5, k_ext=300.0, x_ext=-0.03, dtype=jnp.float64)
+
+
+@pytest.fixture(scope="session")
+def plant(rig):
+    return T.TSAPlant(rig)
+
+
+def rest_state(plant, params, theta0=THETA0):
+    """Equilibrium at twist theta0 with x = 0: p0 from statics, holding current."""
+    rig = plant.rig
+    F0 = rig.m * rig.g + rig.k_ext * (0.0 - rig.x_ext)
+    params = params.replace(p0=plant.equilibrium_length(jnp.float64(theta0), F0, params))
+    tau = plant.string(theta0, 0.0, 0.0, 0.0, params).tau_s
+    return params, jnp.array([theta0, 0.0, tau / params.K_t, 0.0, 0.0])
+
+
+@pytest.fixture(scope="session")
+def excitation():
+    """A 10 s, 100 Hz voltage that twists and untwists inside the safe range."""
+    t = np.arange(1000) * 0.01
+    u = 1.6 * np.sin(2 * np.pi * 0.25 * t) + 0.6 * np.sin(2 * np.pi * 1.3 * t + 1.0)
+    u += 0.4 * np.sign(np.sin(2 * np.pi * 0.7 * t)) + 0.25
+    return u

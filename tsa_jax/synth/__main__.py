@@ -1,0 +1,158 @@
+"""python -m tsa_jax.synth: write a synthetic `tsa-log/1` log and its truth."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from .._cli import Parser
+from .._effects import EFFECTS, effects_from_public
+from .._params import BASELINE_NAMES
+from .._rigconfig import RigConfig
+from ._generate import SynthConfig, generate
+
+# Moderate sizes, used when --effect names an effect without values.
+DEFAULT_EFFECTS = {
+    "asymmetric_friction": {"f_up": 0.52, "f_down": 0.14},
+    "strand_friction": {"mu_s": 0.15},
+    "motor_coulomb": {"tau_c": 0.01},
+    "deadzone": {"u_dz": 0.6},
+    "sensor_delay": {"d": 0.02},
+    "current_offset": {"i_off": 0.05},
+    "radius_growth": {"rho": 0.004},
+    "nonlinear_stiffness": {"kappa": 3000.0},
+}
+
+
+def _kv(text: str) -> tuple[str, float]:
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return key.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{key}: not a number: {value!r}") from None
+
+
+def _effect(text: str) -> tuple[str, dict]:
+    name, _, rest = text.partition(":")
+    if name not in EFFECTS:
+        raise argparse.ArgumentTypeError(f"unknown effect {name!r}; known: {', '.join(EFFECTS)}")
+    values = dict(DEFAULT_EFFECTS[name])
+    if rest:
+        for item in rest.split(","):
+            k, v = _kv(item)
+            if k not in values:
+                raise argparse.ArgumentTypeError(f"effect {name} takes {', '.join(values)}, not {k!r}")
+            values[k] = v
+    return name, values
+
+
+def parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog="python -m tsa_jax.synth",
+        description="Generate a synthetic tsa-log/1 log (CSV + JSON sidecar) from the TSA plant "
+        "under a data-collection controller, with the seed rig's sensors; the true "
+        "parameters go to a separate file.",
+    )
+    p.add_argument("-o", "--output", required=True, type=Path, help="log CSV to write")
+    p.add_argument("--truth", type=Path, help="truth file (default: LOG.truth.json beside the log)")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--rate", type=float, default=100.0, help="sample rate in Hz (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (excitation and noise)")
+    p.add_argument(
+        "--effect",
+        type=_effect,
+        action="append",
+        default=[],
+        metavar="NAME[:k=v,...]",
+        help=f"add a catalogue effect (repeatable): {', '.join(EFFECTS)}; values default to "
+        "moderate sizes, e.g. asymmetric_friction:f_up=0.5,f_down=0.1",
+    )
+    p.add_argument(
+        "--param",
+        type=_kv,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help=f"true baseline parameter (SI; repeatable): {', '.join(BASELINE_NAMES)}",
+    )
+    p.add_argument(
+        "--rig",
+        type=_kv,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="sidecar rig entry (repeatable), e.g. spring_k_n_per_m=300",
+    )
+    p.add_argument(
+        "--excitation",
+        choices=("multisine", "steps"),
+        default="multisine",
+        help="closed-loop multisine in twist, or open-loop voltage steps",
+    )
+    p.add_argument("--substeps", type=int, default=20, help="integration substeps per sample")
+    p.add_argument("--pretwist-rev", type=float, default=5.0, help="starting twist in revolutions")
+    p.add_argument("--max-rev", type=float, default=35.0, help="upper end of the safe twist range")
+    p.add_argument("--step-v", type=float, default=3.0, help="voltage-step amplitude (steps)")
+    p.add_argument("--step-s", type=float, default=0.05, help="voltage-step hold time (steps)")
+    p.add_argument("--noise-scale", type=float, default=1.0, help="multiply every sensor noise")
+    p.add_argument("--notes", default="", help="free text for the sidecar")
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        values = {}
+        for k, v in args.param:
+            if k not in BASELINE_NAMES:
+                raise ValueError(f"--param {k}: not a baseline parameter ({', '.join(BASELINE_NAMES)})")
+            values[k] = v
+        values.update(effects_from_public(dict(args.effect)))
+        rig = SynthConfig().rig.to_dict()
+        known = {f.name for f in dataclasses.fields(RigConfig)}
+        for k, v in args.rig:
+            if k not in known:
+                raise ValueError(f"--rig {k}: unknown rig key ({', '.join(sorted(known))})")
+            rig[k] = v
+        cfg = SynthConfig(
+            rig=RigConfig.from_dict(rig),
+            values=values,
+            duration_s=args.duration,
+            rate_hz=args.rate,
+            substeps=args.substeps,
+            seed=args.seed,
+            excitation=args.excitation,
+            pretwist_rev=args.pretwist_rev,
+            max_rev=args.max_rev,
+            step_v=args.step_v,
+            step_s=args.step_s,
+            noise_scale=args.noise_scale,
+            notes=args.notes,
+        )
+        if args.duration <= 0 or args.rate <= 0 or args.substeps < 1:
+            raise ValueError("--duration, --rate and --substeps must be positive")
+        log, truth = generate(cfg)
+    except (ValueError, KeyError, RuntimeError, FloatingPointError) as e:
+        print(f"synth: {e.args[0] if e.args else e}", file=sys.stderr)
+        return 2
+    from ..logs import write_log
+
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    write_log(args.output, log)
+    truth_path = args.truth or args.output.with_suffix(".truth.json")
+    truth_path.write_text(json.dumps(truth, indent=2) + "\n")
+    effects = ", ".join(truth["effects"]) or "none"
+    print(
+        f"wrote {args.output} ({len(log)} samples at {args.rate:g} Hz; effects: {effects}); "
+        f"truth in {truth_path}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
