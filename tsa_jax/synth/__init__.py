@@ -2,6 +2,6 @@
 effects, a data-collection controller and the seed rig's sensors."""
 
 from ._generate import SynthConfig, generate, multisine, safe_twist_range
-from ._sensors import Channel, SensorModel
+from ..sensors import Channel, SensorModel
 
 __all__ = ["Channel", "SensorModel", "SynthConfig", "generate", "multisine", "safe_twist_range"]

@@ -24,7 +24,7 @@ from .._params import Params
 from .._plant import TSAPlant
 from .._rigconfig import RigConfig
 from ..logs import Log, LogMeta
-from ._sensors import SensorModel
+from ..sensors import SensorModel
 
 TWO_PI = 2.0 * math.pi
 NOMINAL = {"R": 9.7, "L_a": 3e-4, "K_t": 0.1186, "K_b": 0.0611}  # datasheet (seed)

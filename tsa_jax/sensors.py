@@ -1,4 +1,5 @@
-"""Sensor models of the seed's rig: quantisation and noise per channel."""
+"""Sensor models of the seed's rig: quantisation and noise per channel (no JAX:
+the rig emulator uses them too)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import dataclasses
 
 import numpy as np
 
-from .._rigconfig import RigConfig
+from ._rigconfig import RigConfig
 
 
 @dataclasses.dataclass(frozen=True)
