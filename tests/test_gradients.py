@@ -17,9 +17,9 @@ POINT = dict(mu_s=0.1, tau_c=0.002, u_dz=0.3, d=0.0137, i_off=0.02, rho=0.002, k
 # Finite-difference step relative to the parameter's scale: 1e-3 keeps the
 # roundoff of a 30-80 rad twist out of the quotient; p0 acts through a stretch
 # of ~0.2 mm in 0.5 m, so its loss bends on a 1e-4 relative scale.
-# r acts on the stretch too (1e-5); c_s barely bends the loss (string damping
+# r and k_s act on the stretch too (1e-5, 1e-4); c_s barely bends the loss (string damping
 # in slow motion) and takes a large step, where the quotient is out of roundoff.
-FD_STEP = {"p0": 1e-6, "r": 1e-5, "c_s": 1e-1}
+FD_STEP = {"p0": 1e-6, "r": 1e-5, "k_s": 1e-4, "c_s": 1e-1}
 SIGMA = jnp.array([5e-3, 1e-2, 4e-5, 0.1])  # per-channel noise scales
 
 

@@ -21,13 +21,21 @@ def cases(plant):
     return {"baseline": base, "all effects": effects}
 
 
+@pytest.fixture(scope="module")
+def references(plant, cases, excitation):
+    """diffrax (Kvaerno5, rtol 1e-9) on the 10 s excitation, per case."""
+    return {
+        name: np.asarray(T.simulate_reference(plant, p, excitation, y0, DT, rtol=1e-9, atol=1e-11).outputs)
+        for name, (p, y0) in cases.items()
+    }
+
+
 @pytest.mark.parametrize("case", ["baseline", "all effects"])
-def test_fast_integrator_matches_diffrax_on_10s(plant, cases, excitation, case):
+def test_fast_integrator_matches_diffrax_on_10s(plant, cases, references, excitation, case):
     """10 s at 100 Hz, 10 substeps (1 kHz): x within 10 um, current within 1 mA."""
     params, y0 = cases[case]
-    fast = T.simulate(plant, params, excitation, y0, DT, substeps=10)
-    ref = T.simulate_reference(plant, params, excitation, y0, DT, rtol=1e-9, atol=1e-11)
-    f, r = np.asarray(fast.outputs), np.asarray(ref.outputs)
+    f = np.asarray(T.simulate(plant, params, excitation, y0, DT, substeps=10).outputs)
+    r = references[case]
     assert np.isfinite(r).all()
     x_err = np.abs(f[:, 2] - r[:, 2]).max()
     i_err = np.abs(f[:, 1] - r[:, 1]).max()
@@ -37,17 +45,15 @@ def test_fast_integrator_matches_diffrax_on_10s(plant, cases, excitation, case):
     assert np.ptp(r[:, 0]) > 20.0
 
 
-def test_substeps_converge(plant, cases, excitation):
-    """First-order scheme: halving the step about halves the error."""
+def test_five_substeps_keep_the_twist_within_a_fraction_of_a_count(plant, cases, references, excitation):
+    """The leapfrog scheme with the mean current: at 5 substeps (2 ms) the twist
+    stays within 0.2 encoder counts of diffrax over 10 s, x within 0.1 um."""
     params, y0 = cases["baseline"]
-    u = excitation[:300]
-    ref = np.asarray(T.simulate(plant, params, u, y0, DT, substeps=400).outputs)
-    errs = [
-        np.abs(np.asarray(T.simulate(plant, params, u, y0, DT, substeps=s).outputs) - ref)[:, 0].max()
-        for s in (10, 20, 40)
-    ]
-    assert errs[0] > errs[1] > errs[2]
-    assert 1.5 < errs[0] / errs[1] < 3.0
+    f = np.asarray(T.simulate(plant, params, excitation, y0, DT, substeps=5).outputs)
+    err = np.abs(f - references["baseline"]).max(axis=0)
+    count = 2 * np.pi / (64 * 19)
+    assert err[0] < 0.2 * count, err
+    assert err[2] < 1e-7 and err[1] < 1e-4 and err[3] < 5e-3, err
 
 
 def test_stable_at_1khz_with_stiff_friction(plant, cases):

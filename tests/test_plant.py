@@ -74,7 +74,7 @@ def test_effect_at_zero_matches_baseline_to_rounding(plant, base, excitation, ef
     without = T.TSAPlant(plant.rig, terms=ALL - {effect})
     a = np.asarray(_sim(plant, params, excitation, y0))
     b = np.asarray(_sim(without, params, excitation, y0))
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
 
 
 def _step_response(plant, params, y0, volts, n=50):

@@ -24,13 +24,16 @@ class Simulation(eqx.Module):
 def advance(plant, y, u, params, dt, substeps: int, consts=None, unroll: int | bool = 1):
     """State after one sample interval `dt` with `u` held (`substeps` steps).
 
-    `y` is a state vector or a tuple of its components; a tuple comes back.
+    `y` is a state vector or a tuple of its components; a tuple comes back. The
+    plant's integrator may use its own variables inside (`to_internal`); what
+    goes in and comes out is the physical state at the sample times.
     """
     h = dt / substeps
     if consts is None:
         consts = plant.prepare(params, h)
     body = lambda _, z: tuple(plant.substep(z, u, params, consts, h))  # noqa: E731
-    return jax.lax.fori_loop(0, substeps, body, tuple(y), unroll=unroll)
+    z = jax.lax.fori_loop(0, substeps, body, plant.to_internal(tuple(y), h), unroll=unroll)
+    return plant.to_physical(z, h)
 
 
 def _scan(plant, params, u, y0, dt, substeps, checkpoint, sample: bool, unroll):

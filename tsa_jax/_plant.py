@@ -152,32 +152,49 @@ class TSAPlant(AbstractPlant):
     # --- integration -----------------------------------------------------------
 
     def prepare(self, params: Params, h):
-        """Per-simulation constants: the current's decay over one substep,
-        `E = exp(-h R / L_a)`, and the back-EMF damping it implies."""
+        """Per-simulation constants of a substep `h`: the current's decay
+        `E = exp(-h R / L_a)`, the weight `phi = (1 - E) L_a / (R h)` of the
+        initial deviation in the substep's mean current, and the back-EMF damping
+        `K_t K_b (1 - phi) / R` that the mean current implies."""
         E = jnp.exp(-h * params.R / params.L_a)
-        return (E, params.K_t * params.K_b * (1.0 - E) / params.R)
+        phi = (1.0 - E) * params.L_a / (params.R * h)
+        return (E, phi, params.K_t * params.K_b * (1.0 - phi) / params.R)
+
+    def to_internal(self, y, h):
+        """Physical state -> the integrator's: positions staggered half a substep
+        ahead, `theta + h/2 omega`, `x + h/2 v` (see `substep`)."""
+        return (y[THETA] + 0.5 * h * y[OMEGA], y[OMEGA], y[CURRENT], y[X] + 0.5 * h * y[V], y[V])
+
+    def to_physical(self, y, h):
+        """The integrator's state -> positions at the velocities' time."""
+        return (y[THETA] - 0.5 * h * y[OMEGA], y[OMEGA], y[CURRENT], y[X] - 0.5 * h * y[V], y[V])
 
     def substep(self, y, u, params: Params, consts, h):
-        """One substep of length `h` with `u` held.
+        """One substep of length `h` with `u` held, on the internal state.
 
-        The current is advanced exactly for the frozen speed,
-        `i <- i_ss + (i - i_ss) E`, `i_ss = (u - K_b omega)/R`, so L_a/R ~ 30 us
-        needs no small steps. The velocities then take a linearly implicit Euler
-        step on their stiff diagonal (friction smoothing v_eps = 1 mm/s, damping,
-        back-EMF), `w <- w + h a / (1 - h da/dw)`, and the positions a symplectic
-        Euler step with the new velocities (stable string oscillation).
+        The current is integrated exactly (for a steady current `i_ss = (u - K_b
+        omega)/R` that ramps with the speed), so L_a/R ~ 30 us needs no small
+        steps, and the torque uses its mean over the substep. The velocities take a linearly implicit step,
+        trapezoidal on their stiff diagonal (friction smoothing v_eps = 1 mm/s,
+        damping, back-EMF): `w <- w + h a / (1 - (h/2) da/dw)`, A-stable; the
+        positions a step with the new velocities. With the positions read half a
+        substep ahead (`to_internal`), that is the leapfrog scheme: second order,
+        symplectic for the stiff string oscillation, one force evaluation a step.
         """
-        E, emf_damping = consts
+        E, phi, emf_damping = consts
         u_m = self.voltage(u, params)
         i_ss = (u_m - params.K_b * y[OMEGA]) / params.R
-        i_new = i_ss + (y[CURRENT] - i_ss) * E
-        a_w, a_v, d_torque, d_force, _ = self._accelerations(y, i_new, params)
-        omega = y[OMEGA] + h * a_w / (1.0 + h * (d_torque + emf_damping) / params.J)
-        v = y[V] + h * a_v / (1.0 + h * d_force / self.rig.m)
-        # Re-advance the current with the end-of-step speed: the torque above used
-        # the start-of-step one, but the state carried on should agree with omega.
-        i_ss = (u_m - params.K_b * omega) / params.R
-        i_end = i_ss + (y[CURRENT] - i_ss) * E
+        # the torque acts with the substep's mean current (exact for the frozen
+        # speed): after a voltage step, the L_a/R lag costs an impulse, kept here
+        i_mean = i_ss + (y[CURRENT] - i_ss) * phi
+        a_w, a_v, d_torque, d_force, _ = self._accelerations(y, i_mean, params)
+        omega = y[OMEGA] + h * a_w / (1.0 + 0.5 * h * (d_torque + emf_damping) / params.J)
+        v = y[V] + h * a_v / (1.0 + 0.5 * h * d_force / self.rig.m)
+        # The current at the end of the substep, exact for a steady current that
+        # ramps linearly with the speed: i_ss(t) = i_ss0 + b t, lag b L_a / R.
+        i_ss1 = (u_m - params.K_b * omega) / params.R
+        lag = (i_ss1 - i_ss) / h * (params.L_a / params.R)
+        i_end = i_ss1 - lag + (y[CURRENT] - i_ss + lag) * E
         return (y[THETA] + h * omega, omega, i_end, y[X] + h * v, v)
 
     # --- outputs ---------------------------------------------------------------

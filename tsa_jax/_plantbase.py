@@ -41,8 +41,17 @@ class AbstractPlant(eqx.Module):
         """Quantities constant over a simulation (computed once, outside the loop)."""
         return None
 
+    def to_internal(self, y, h):
+        """Physical state -> the integrator's own (a staggered grid, say). Identity."""
+        return tuple(y)
+
+    def to_physical(self, y, h):
+        """Inverse of `to_internal`."""
+        return tuple(y)
+
     def substep(self, y: Array, u: Array, params, consts, h) -> Array:
         """Advance `y` by `h` seconds with `u` held (classical RK4)."""
+        y = jnp.stack(y)
         f = lambda z: self.vector_field(z, u, params)  # noqa: E731
         k1 = f(y)
         k2 = f(y + 0.5 * h * k1)

@@ -76,19 +76,20 @@ class NumpyTSA:
     def prepare(self, h):
         P = self.p
         E = np.exp(-h * P["R"] / P["L_a"])
-        return E, P["K_t"] * P["K_b"] * (1.0 - E) / P["R"]
+        phi = (1.0 - E) * P["L_a"] / (P["R"] * h)
+        return E, phi, P["K_t"] * P["K_b"] * (1.0 - phi) / P["R"]
 
     def substep(self, y, u, h, consts):
-        """One substep, the same scheme as `TSAPlant.substep`."""
+        """One substep on the internal (staggered) state, as `TSAPlant.substep`."""
         P = self.p
         theta, omega, i, x, v = y
-        E, emf_damping = consts
+        E, phi, emf_damping = consts
         u_m = self.voltage(u)
         i_ss = (u_m - P["K_b"] * omega) / P["R"]
-        i_new = i_ss + (i - i_ss) * E
+        i_mean = i_ss + (i - i_ss) * phi
         p, l, taut, F_z, tau_s = self.string(theta, omega, x, v)
         t_w = np.tanh(omega / OMEGA_EPS)
-        torque = P["K_t"] * i_new - tau_s * (1.0 + P["mu_s"] * t_w) - P["b"] * omega - P["tau_c"] * t_w
+        torque = P["K_t"] * i_mean - tau_s * (1.0 + P["mu_s"] * t_w) - P["b"] * omega - P["tau_c"] * t_w
         d_torque = P["b"] + P["tau_c"] * (1.0 - t_w * t_w) / OMEGA_EPS
         t_v = np.tanh(v / V_EPS)
         sech2_v = 1.0 - t_v * t_v
@@ -97,17 +98,23 @@ class NumpyTSA:
         force = (F_z - self.m * self.g - self.k_ext * (x - self.x_ext)) - friction - P["c_v"] * v
         pl = p / l
         d_force = P["c_v"] + d_friction + np.where(taut, self.n * P["c_s"] * pl * pl, 0.0)
-        omega_n = omega + h * (torque / P["J"]) / (1.0 + h * (d_torque + emf_damping) / P["J"])
-        v_n = v + h * (force / self.m) / (1.0 + h * d_force / self.m)
-        i_ss = (u_m - P["K_b"] * omega_n) / P["R"]
-        return (theta + h * omega_n, omega_n, i_ss + (i - i_ss) * E, x + h * v_n, v_n)
+        omega_n = omega + h * (torque / P["J"]) / (1.0 + 0.5 * h * (d_torque + emf_damping) / P["J"])
+        v_n = v + h * (force / self.m) / (1.0 + 0.5 * h * d_force / self.m)
+        i_ss1 = (u_m - P["K_b"] * omega_n) / P["R"]
+        lag = (i_ss1 - i_ss) / h * (P["L_a"] / P["R"])
+        return (theta + h * omega_n, omega_n, i_ss1 - lag + (i - i_ss + lag) * E, x + h * v_n, v_n)
 
     def advance(self, y, u, dt, substeps: int, consts=None):
+        """Physical state after one sample interval (positions staggered half a
+        substep ahead inside, as in `TSAPlant.to_internal`)."""
         h = dt / substeps
         consts = self.prepare(h) if consts is None else consts
+        theta, omega, i, x, v = y
+        y = (theta + 0.5 * h * omega, omega, i, x + 0.5 * h * v, v)
         for _ in range(substeps):
             y = self.substep(y, u, h, consts)
-        return y
+        theta, omega, i, x, v = y
+        return (theta - 0.5 * h * omega, omega, i, x - 0.5 * h * v, v)
 
     def output(self, y):
         """(theta, i + i_off, x, F_z), no sensor delay."""
