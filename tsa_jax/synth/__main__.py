@@ -97,6 +97,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--substeps", type=int, default=20, help="integration substeps per sample")
     p.add_argument("--pretwist-rev", type=float, default=5.0, help="starting twist in revolutions")
     p.add_argument("--max-rev", type=float, default=35.0, help="upper end of the safe twist range")
+    p.add_argument("--rest", type=float, default=1.0, help="seconds at rest at the start (default 1)")
     p.add_argument("--step-v", type=float, default=3.0, help="voltage-step amplitude (steps)")
     p.add_argument("--step-s", type=float, default=0.05, help="voltage-step hold time (steps)")
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiply every sensor noise")
@@ -134,8 +135,8 @@ def main(argv=None) -> int:
             noise_scale=args.noise_scale,
             notes=args.notes,
         )
-        if args.duration <= 0 or args.rate <= 0 or args.substeps < 1:
-            raise ValueError("--duration, --rate and --substeps must be positive")
+        if args.duration <= 0 or args.rate <= 0 or args.substeps < 1 or args.rest < 0:
+            raise ValueError("--duration, --rate and --substeps must be positive, --rest not negative")
         log, truth = generate(cfg)
     except (ValueError, KeyError, RuntimeError, FloatingPointError) as e:
         print(f"synth: {e.args[0] if e.args else e}", file=sys.stderr)

@@ -1,0 +1,189 @@
+"""python -m identification {fit, simulate, diagnose}: the command line of DESIGN.md section 5."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+from tsa_jax._cli import Parser
+
+
+def _configure_jax() -> None:
+    """float64 for fitting; a persistent compilation cache (TSA_JAX_CACHE, 'off'
+    to disable) so that a second run skips XLA compilation; LLVM at -O1, which
+    halves compile time on CPU for the same run time. XLA reads its flags when
+    the backend starts, which is after import but before the first computation."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " --xla_backend_optimization_level=1").strip()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    cache = os.environ.get("TSA_JAX_CACHE", str(Path.home() / ".cache" / "tsa-jax" / "xla"))
+    if cache != "off":
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def parser() -> Parser:
+    p = Parser(
+        prog="python -m identification", description="Identify TSA rig parameters from tsa-log/1 logs."
+    )
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    f = sub.add_parser(
+        "fit",
+        help="fit the rig's parameters to one or more logs",
+        description="Output-error fit (multiple shooting) of the baseline parameters, shared by "
+        "all logs, with Gauss-Newton standard errors; writes tsa-params/1.",
+    )
+    f.add_argument("logs", nargs="+", type=Path, metavar="LOG.csv")
+    f.add_argument("-o", "--output", required=True, type=Path, help="params.json to write")
+    f.add_argument("--plots", type=Path, metavar="DIR", help="write figures (PNG) into DIR")
+    f.add_argument("--start", type=Path, metavar="PARAMS", help="start from this params.json (else nominal)")
+    f.add_argument("--free", help="comma-separated parameters to fit (default: the baseline but p0)")
+    f.add_argument("--effects", default="", help="comma-separated catalogue effects to include and fit")
+    f.add_argument("--window", type=float, default=2.0, help="multiple-shooting window [s] (default 2)")
+    f.add_argument("--substeps", type=int, default=5, help="integration substeps per sample (default 5)")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    s = sub.add_parser(
+        "simulate",
+        help="replay a log's input through a model",
+        description="Replay the logged u_V through the model of a params file (only params, "
+        "effects and rig are needed) and write the predicted log (CSV + sidecar).",
+    )
+    s.add_argument("log", type=Path, metavar="LOG.csv")
+    s.add_argument("--params", required=True, type=Path, help="params.json (tsa-params/1)")
+    s.add_argument("-o", "--output", required=True, type=Path, help="pred.csv to write")
+    s.add_argument("--substeps", type=int, default=10, help="integration substeps per sample (default 10)")
+
+    d = sub.add_parser(
+        "diagnose",
+        help="locate and name what physics the model leaves out",
+        description="Fit the baseline on a training span, locate where the validation residual "
+        "exceeds the noise, rank and fit the catalogue effects (and an off-catalogue "
+        "correction), and write a tsa-diagnosis/1 report.",
+    )
+    d.add_argument("log", type=Path, metavar="LOG.csv")
+    d.add_argument("-o", "--output", required=True, type=Path, help="report.json to write")
+    d.add_argument("--plots", type=Path, metavar="DIR", help="write figures (PNG) into DIR")
+    d.add_argument("--train", type=float, default=0.7, help="training fraction of the log (default 0.7)")
+    d.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def _names(text: str | None, known, what: str) -> tuple[str, ...]:
+    if not text:
+        return ()
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(f"unknown {what} {bad[0]!r} (known: {', '.join(known)})")
+    return names
+
+
+def _fit(args) -> int:
+    import tsa_jax as T
+    from tsa_jax.logs import read_log
+    from tsa_jax.paramsfile import read_params
+
+    from ._fit import FitOptions
+    from ._fitlogs import BASELINE_FREE, fit_logs, params_document
+
+    logs = [read_log(p) for p in args.logs]
+    effects = _names(args.effects, T.EFFECT_NAMES, "effect")
+    free = _names(args.free, [n for n in T.SPECS if n != "p0"], "parameter") or BASELINE_FREE
+    start = read_params(args.start)["values"] if args.start else None
+    if args.window <= 0 or args.substeps < 1:
+        raise ValueError("--window and --substeps must be positive")
+    options = FitOptions(window_s=args.window, substeps=args.substeps, progress=not args.quiet)
+    result = fit_logs(logs, free, start, effects, options)
+    doc = params_document(result)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(doc, indent=2) + "\n")
+    if args.plots:
+        from ._plots import plot_fit
+
+        plot_fit(result, args.plots)
+    _print_table(result)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _print_table(result) -> None:
+    import tsa_jax as T
+
+    unc = result.uncertainty
+    names = [s.name for s in T.PARAM_SPECS if s.name in result.free or (unc and s.name in unc.stderr)]
+    print(f"{'parameter':10s} {'value':>12s} {'std. error':>12s}")
+    for n in names:
+        se = unc.stderr.get(n) if unc else None
+        rel = f" ({100 * se / abs(result.values[n]):.2g} %)" if se else ""
+        shown = f"{se:.3g}" if se is not None else "not identifiable"
+        print(f"{n:10s} {result.values[n]:12.6g} {shown:>12s}{rel}")
+    p0_se = f"{result.p0_stderr:.3g}" if result.p0_stderr else "-"
+    print(f"{'p0':10s} {result.values['p0']:12.6g} {p0_se:>12s} (derived from the rest state)")
+    for n in names:
+        if unc and not unc.identifiable.get(n, True):
+            print(f"  {n}: {unc.reasons[n]}")
+    if unc and unc.null_directions:
+        for d in unc.null_directions:
+            print("near-null direction:", ", ".join(f"{k} {v:+.2f}" for k, v in d.items()))
+    print(
+        f"normalised loss {result.loss:.4g} (1 = explained to the sensor noise), {result.steps} steps, "
+        f"{result.wall_s:.1f} s"
+    )
+
+
+def _simulate(args) -> int:
+    from tsa_jax.logs import read_log, write_log
+    from tsa_jax.paramsfile import read_params
+
+    from ._replay import replay
+
+    doc = read_params(args.params)
+    log = read_log(args.log)
+    if args.substeps < 1:
+        raise ValueError("--substeps must be positive")
+    pred = replay(doc["values"], log, args.substeps)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    write_log(args.output, pred)
+    print(f"wrote {args.output} ({len(pred)} samples)")
+    return 0
+
+
+def _diagnose(args) -> int:
+    from tsa_jax.logs import read_log
+
+    from ._diagnose import diagnose_log
+
+    log = read_log(args.log)
+    if not 0.2 <= args.train <= 0.9:
+        raise ValueError("--train must be between 0.2 and 0.9")
+    report = diagnose_log(log, args.log, train_fraction=args.train, plots=args.plots, progress=not args.quiet)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(report, indent=2) + "\n")
+    print(report["summary"])
+    print(f"wrote {args.output}")
+    return 0
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    _configure_jax()
+    from tsa_jax.logs import LogError
+    from tsa_jax.paramsfile import ParamsFileError
+
+    try:
+        return {"fit": _fit, "simulate": _simulate, "diagnose": _diagnose}[args.command](args)
+    except (LogError, ParamsFileError, ValueError, KeyError) as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+        print(f"identification {args.command}: {msg}".splitlines()[0], file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

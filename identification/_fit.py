@@ -1,0 +1,339 @@
+"""Output-error fitting by multiple shooting, through the simulator.
+
+Every window is simulated from an initial state estimated from the data (plus
+free per-window corrections, the nuisance parameters) in one vmapped call; the
+residuals are the per-channel output errors divided by each sensor's noise
+(maximum-likelihood weighting), so the mean squared residual is ~1 for a model
+that explains the data to the noise. Parameters live in the coordinates their
+`ParamSpec.transform` names (log for positive ones). Levenberg-Marquardt from
+optimistix minimises the sum of squares; a window that diverges (NaN/inf)
+contributes a large constant residual, so a step into divergence is rejected
+without poisoning the Jacobian.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax import Array
+
+import tsa_jax as T
+
+from ._data import LogData, Windows, cut_windows
+from ._model import FitModel
+from ._progress import Progress
+
+DIVERGED = 1e3  # residual (in noise standard deviations) of a non-finite output
+CHUNK = 5  # optimiser steps per compiled call
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """Multiple-shooting and optimiser settings."""
+
+    window_s: float = 2.0
+    burn_in_s: float = 0.05
+    substeps: int = 5  # 2 ms at 100 Hz: within 0.2 encoder counts of diffrax (tests/test_integrate.py)
+    nuisances: bool = True
+    max_steps: int = 40
+    rtol: float = 1e-4
+    atol: float = 1e-4
+    equation_error_start: bool = True
+    reweight: bool = True
+    progress: bool = True
+
+
+DEFAULT_OPTIONS = FitOptions()
+
+
+class Problem(eqx.Module):
+    """Everything the residual function needs; arrays are traced, so one compiled
+    solver serves every problem of the same shapes."""
+
+    models: FitModel  # one per log, stacked on a leading axis
+    log_ids: Array  # (logs,): gives vmap an axis even when the models hold no arrays
+    u: Array  # (W, L)
+    y: Array  # (W, L, C)
+    weight: Array  # (W, L, C)
+    log: Array  # (W,) index into the stacked models
+    features: dict  # name -> (W,)
+    fixed: dict  # name -> value, for every parameter the model knows
+    mask: Array  # (F,) 1 where a free parameter is active, 0 where held at `fixed`
+    dt: Array
+    free: tuple[str, ...] = eqx.field(static=True)
+    coords: tuple[tuple[str, float, float, float], ...] = eqx.field(static=True)  # transform, scale, lo, hi
+    nuis_idx: tuple[int, ...] = eqx.field(static=True)
+    nuis_scale: tuple[float, ...] = eqx.field(static=True)
+    substeps: int = eqx.field(static=True)
+
+
+def _to_value(z, coord):
+    transform, scale, lo, hi = coord
+    if transform == "log":
+        return scale * jnp.exp(z)
+    if transform == "logit":
+        return lo + (hi - lo) / (1.0 + jnp.exp(-z))
+    return jnp.clip(scale * z, lo, hi)
+
+
+def _to_coord(value, coord):
+    transform, scale, lo, hi = coord
+    if transform == "log":
+        return math.log(value / scale)
+    if transform == "logit":
+        s = (value - lo) / (hi - lo)
+        return math.log(s / (1 - s))
+    return value / scale
+
+
+def values_of(problem: Problem, z) -> dict:
+    vals = dict(problem.fixed)
+    for k, (name, coord) in enumerate(zip(problem.free, problem.coords, strict=True)):
+        vals[name] = jnp.where(problem.mask[k] > 0, _to_value(z[k], coord), problem.fixed[name])
+    return vals
+
+
+def _tree_index(tree, idx):
+    return jax.tree_util.tree_map(lambda a: a[idx], tree)
+
+
+def simulate_windows(problem: Problem, z, nu):
+    """Outputs (W, L, C) of every window, and the per-log parameters."""
+    vals = values_of(problem, z)
+    per_log = jax.vmap(lambda m, _: m.params(vals))(problem.models, problem.log_ids)
+    params_w = _tree_index(per_log, problem.log)
+    models_w = _tree_index(problem.models, problem.log)
+    y0 = jax.vmap(lambda m, p, f: m.initial_states(p, f))(models_w, params_w, problem.features)
+    if problem.nuis_idx:
+        y0 = y0.at[:, jnp.array(problem.nuis_idx)].add(nu * jnp.asarray(problem.nuis_scale))
+
+    def one(m, p, u, x0):
+        return T.simulate(m.plant, p, u, x0, problem.dt, problem.substeps).outputs
+
+    return jax.vmap(one)(models_w, params_w, problem.u, y0), per_log
+
+
+def residuals(y, problem: Problem):
+    z, nu = y
+    out, _ = simulate_windows(problem, z, nu)
+    r = (out - problem.y) * problem.weight
+    # Diverged windows: a large constant, so the step is rejected and its
+    # derivative is zero instead of NaN.
+    return jnp.where(jnp.isfinite(r), r, DIVERGED * (problem.weight > 0)).ravel()
+
+
+_PROGRESS: list[Progress | None] = [None]
+
+
+def _report(**kw):
+    step = kw["num_steps"][1]
+    loss = kw["loss_last_accepted_step"][1]
+    jax.debug.callback(lambda s, l: _PROGRESS[0] and _PROGRESS[0].update(s, l), step, loss, ordered=True)
+
+
+@eqx.filter_jit
+def _solve(problem: Problem, y0, rtol: float, atol: float, max_steps: int):
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=_report)
+    sol = optx.least_squares(residuals, solver, y0, args=problem, max_steps=max_steps, throw=False)
+    r = residuals(sol.value, problem)
+    return sol.value, jnp.sum(r * r), sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+
+
+def _minimise(problem: Problem, y, options: FitOptions, progress: Progress):
+    """Levenberg-Marquardt in chunks of `CHUNK` steps, stopping when a chunk
+    improves the sum of squares by less than `options.rtol` relative (optimistix's
+    own test also asks every coordinate to settle, which flat directions, such as
+    an unidentifiable L_a, never do)."""
+    before = float(_sum_squares(problem, y))
+    steps, ok = 0, False
+    _PROGRESS[0] = progress
+    try:
+        while steps < options.max_steps:
+            progress.offset = steps
+            y, ssq, n, ok = _solve(problem, y, options.rtol, options.atol, CHUNK)
+            steps += int(n)
+            ssq = float(ssq)
+            if bool(ok) or before - ssq <= options.rtol * ssq:
+                ok = True
+                break
+            before = ssq
+    finally:
+        _PROGRESS[0] = None
+    return y, ssq, steps, bool(ok)
+
+
+@eqx.filter_jit
+def _sum_squares(problem: Problem, y):
+    r = residuals(y, problem)
+    return jnp.sum(r * r)
+
+
+def _reweight(problem: Problem, y, win: Windows, sigma: np.ndarray, quanta: np.ndarray):
+    r = np.asarray(residuals(y, problem)).reshape(problem.weight.shape)
+    scored = np.asarray(problem.weight) > 0
+    new = sigma.copy()
+    for k in range(sigma.shape[0]):
+        for c in range(sigma.shape[1]):
+            sel = scored[win.log == k][..., c]
+            rms = math.sqrt(float(np.mean(r[win.log == k][..., c][sel] ** 2)))
+            new[k, c] = max(sigma[k, c] * rms, quanta[k, c] / math.sqrt(12.0), 1e-12)
+    weight = np.where(scored, 1.0 / new[win.log][:, None, :], 0.0)
+    return eqx.tree_at(lambda p: p.weight, problem, jnp.asarray(weight, problem.weight.dtype)), new
+
+
+@dataclasses.dataclass
+class FitResult:
+    """`values`: every parameter (physical units; `p0` of the first log);
+    `per_log`: the derived values per log (p0); `loss`: mean squared normalised
+    residual over the scored samples; `uncertainty`: see `uncertainty.py`."""
+
+    values: dict[str, float]
+    free: tuple[str, ...]
+    loss: float
+    steps: int
+    converged: bool
+    wall_s: float
+    problem: Problem
+    solution: tuple
+    per_log: list[dict[str, float]]
+    windows: Windows
+    sigma: np.ndarray  # (logs, C) noise standard deviation per channel, final weighting
+    uncertainty: object = None
+    start: dict = dataclasses.field(default_factory=dict)
+    # filled in by `fit_logs` for the TSA rig
+    effects: tuple = ()
+    logs: list = dataclasses.field(default_factory=list)
+    p0_stderr: float | None = None
+    k_tau: dict | None = None
+
+
+def build_problem(
+    models: list[FitModel],
+    datas: list[LogData],
+    free: tuple[str, ...],
+    values: dict[str, float],
+    options: FitOptions,
+    spans=None,
+    mask=None,
+) -> tuple[Problem, Windows]:
+    if len({d.dt for d in datas}) != 1:
+        raise ValueError("logs fitted together must share one sample rate")
+    dt = datas[0].dt
+    length = max(4, int(round(options.window_s / dt)))
+    burn = int(round(options.burn_in_s / dt))
+    win = cut_windows(datas, length, burn, spans)
+    feats = {}
+    for k, (m, d) in enumerate(zip(models, datas, strict=True)):
+        f = m.start_features(d, win.start[win.log == k])
+        for name, arr in f.items():
+            feats.setdefault(name, np.zeros(win.count))[win.log == k] = arr
+    specs = {s.name: s for s in models[0].specs()}
+    unknown = [n for n in free if n not in specs]
+    if unknown:
+        raise KeyError(f"unknown parameter(s) to fit: {unknown}")
+    dtype = jnp.result_type(float)
+    fixed = {n: jnp.asarray(values.get(n, specs[n].nominal), dtype) for n in specs}
+    coords = tuple((specs[n].transform, specs[n].scale, specs[n].lower, specs[n].upper) for n in free)
+    nuis = models[0].nuisance_scales() if options.nuisances else {}
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+    return Problem(
+        models=stacked,
+        log_ids=jnp.arange(len(models)),
+        u=jnp.asarray(win.u, dtype),
+        y=jnp.asarray(win.y, dtype),
+        weight=jnp.asarray(win.weight, dtype),
+        log=jnp.asarray(win.log),
+        features={k: jnp.asarray(v, dtype) for k, v in feats.items()},
+        fixed=fixed,
+        mask=jnp.ones(len(free), dtype) if mask is None else jnp.asarray(mask, dtype),
+        dt=jnp.asarray(dt, dtype),
+        free=tuple(free),
+        coords=coords,
+        nuis_idx=tuple(nuis),
+        nuis_scale=tuple(nuis.values()),
+        substeps=options.substeps,
+    ), win
+
+
+def initial_point(problem: Problem, values: dict[str, float]):
+    z = jnp.array([_to_coord(float(values[n]), c) for n, c in zip(problem.free, problem.coords, strict=True)])
+    nu = jnp.zeros((problem.u.shape[0], len(problem.nuis_idx)), z.dtype)
+    return z, nu
+
+
+def fit(
+    models: list[FitModel],
+    datas: list[LogData],
+    free: tuple[str, ...],
+    start: dict[str, float],
+    options: FitOptions = DEFAULT_OPTIONS,
+    spans=None,
+    label: str = "fit",
+) -> FitResult:
+    """Fit the `free` parameters, shared by all logs, from `start` (physical values;
+    parameters not in `start` take their nominal values and, if not free, stay)."""
+    t0 = time.perf_counter()
+    specs = {s.name: s for s in models[0].specs()}
+    values = {n: float(start.get(n, specs[n].nominal)) for n in specs}
+    problem, win = build_problem(models, datas, free, values, options, spans)
+    candidates = [values]
+    if options.equation_error_start:
+        guess = {}
+        for m, d in zip(models, datas, strict=True):
+            for k, v in m.initial_guess(d, values).items():
+                guess.setdefault(k, []).append(v)
+        if guess:
+            candidates.append({**values, **{k: float(np.median(v)) for k, v in guess.items() if k in free}})
+    # Start from whichever candidate explains the data better (the given start
+    # or the equation-error estimates).
+    scores = [float(_sum_squares(problem, initial_point(problem, c))) for c in candidates]
+    scores = [s if np.isfinite(s) else np.inf for s in scores]
+    best = candidates[int(np.argmin(scores))]
+    y = initial_point(problem, best)
+    sigma = np.stack([d.sigma for d in datas])  # (logs, C)
+    passes = 2 if options.reweight else 1
+    total_steps = 0
+    for k in range(passes):
+        progress = Progress(
+            label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress
+        )
+        y, ssq, steps, ok = _minimise(problem, y, options, progress)
+        total_steps += steps
+        loss = float(ssq) / win.scored
+        progress.close(
+            f"{progress.label}: loss {loss:.4g} after {steps} steps ({time.perf_counter() - t0:.1f} s)"
+        )
+        if k + 1 < passes:
+            # Noise levels by maximum likelihood: each log's channel scaled to the
+            # RMS of its residuals (not below its quantisation noise), then refit.
+            problem, sigma = _reweight(problem, y, win, sigma, np.stack([d.quanta for d in datas]))
+    steps = total_steps
+    vals = values_of(problem, y[0])
+    _, per_log = simulate_windows(problem, y[0], y[1])
+    out = {k: float(v) for k, v in vals.items()}
+    per_log_vals = (
+        [{"p0": float(p0)} for p0 in np.atleast_1d(np.asarray(per_log.p0))] if hasattr(per_log, "p0") else []
+    )
+    if per_log_vals:
+        out["p0"] = per_log_vals[0]["p0"]
+    return FitResult(
+        values=out,
+        free=tuple(free),
+        loss=loss,
+        steps=int(steps),
+        converged=bool(ok),
+        wall_s=time.perf_counter() - t0,
+        problem=problem,
+        solution=y,
+        per_log=per_log_vals,
+        windows=win,
+        sigma=sigma,
+        start={"chosen": "equation error" if best is not values else "given", "scores": scores},
+    )

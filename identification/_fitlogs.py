@@ -1,0 +1,136 @@
+"""Fitting `tsa-log/1` logs of the TSA rig: the pieces put together, and the
+`tsa-params/1` document that comes out."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import numpy as np
+
+import tsa_jax as T
+from tsa_jax._effects import EFFECTS
+from tsa_jax.logs import Log
+from tsa_jax.paramsfile import to_document
+
+from ._fit import DEFAULT_OPTIONS, FitOptions, FitResult, fit, values_of
+from ._ktau import fit_k_tau
+from ._tsa import TSAFitModel
+from ._uncertainty import uncertainty
+
+BASELINE_FREE = ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v")
+
+
+def start_values(logs: list[Log], start: dict | None = None) -> dict[str, float]:
+    """Nominal values, then the first log's datasheet `nominal` block, then `start`."""
+    values = {s.name: s.nominal for s in T.PARAM_SPECS}
+    for k, v in (logs[0].meta.nominal or {}).items():
+        if k in values and isinstance(v, (int, float)) and v > 0:
+            values[k] = float(v)
+    values.update(start or {})
+    return values
+
+
+def models_for(logs: list[Log], effects=()) -> tuple[list[TSAFitModel], list]:
+    """One model per log. Only the named effects' terms are compiled in (a smaller
+    graph compiles faster); with them at zero the model is the baseline exactly."""
+    models, datas = [], []
+    for log in logs:
+        m, d = TSAFitModel.from_log(log)
+        m = eqx.tree_at(lambda mm: mm.plant, m, T.TSAPlant(m.plant.rig, terms=frozenset(effects)))
+        models.append(m)
+        datas.append(d)
+    return models, datas
+
+
+def fit_logs(
+    logs: list[Log],
+    free: tuple[str, ...] = BASELINE_FREE,
+    start: dict | None = None,
+    effects: tuple[str, ...] = (),
+    options: FitOptions = DEFAULT_OPTIONS,
+    spans=None,
+    label: str = "fit",
+    with_uncertainty: bool = True,
+) -> FitResult:
+    """Fit `free` (plus the internal parameters of `effects`) to one or more logs,
+    shared across logs; `p0` is derived per log. Adds `.uncertainty` and
+    `.k_tau` (from the first log) to the result."""
+    models, datas = models_for(logs, effects)
+    values = start_values(logs, start)
+    free = tuple(free) + tuple(n for e in effects for n in EFFECTS[e].internal if n not in free)
+    held = {k: v for k, v in models[0].unresolved(values, min(d.dt for d in datas)).items() if k in free}
+    free = tuple(n for n in free if n not in held)
+    result = fit(models, datas, free, values, options, spans, label)
+    result.effects, result.logs = tuple(effects), logs
+    if with_uncertainty:
+        result.uncertainty = uncertainty(result)
+        result.p0_stderr = _p0_stderr(result)
+        for name, reason in held.items():
+            result.uncertainty.mark_unresolved(name, reason)
+    data0 = datas[0] if spans is None else datas[0].span(*spans[0])
+    try:
+        result.k_tau = fit_k_tau(data0, result.values, result.values["p0"])
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+        result.k_tau = None
+    return result
+
+
+def _p0_stderr(result: FitResult) -> float | None:
+    """Delta method: p0 (first log) is a function of the fitted coordinates."""
+    problem, unc = result.problem, result.uncertainty
+    model0 = jax.tree_util.tree_map(lambda a: a[0], problem.models)
+    g = np.asarray(jax.grad(lambda z: model0.params(values_of(problem, z)).p0)(result.solution[0]))
+    idx = [problem.free.index(n) for n in unc.names]
+    if any(abs(g[k]) > 0 for k, n in enumerate(problem.free) if n not in unc.names):
+        return None  # depends on a parameter the data say nothing about
+    gz = g[idx]
+    return float(math.sqrt(max(gz @ unc.cov_z @ gz, 0.0)))
+
+
+def params_document(result: FitResult) -> dict:
+    """The `tsa-params/1` document of a fit (extra keys: fit diagnostics)."""
+    logs = result.logs
+    unc = result.uncertainty
+    stderr = {}
+    for n in (*T.BASELINE_NAMES,):
+        if n == "p0":
+            stderr[n] = getattr(result, "p0_stderr", None)
+        elif unc is not None and n in unc.stderr:
+            stderr[n] = unc.stderr[n]
+        else:
+            stderr[n] = None  # not fitted
+    effect_stderr = {}
+    for e in result.effects:
+        for n in EFFECTS[e].internal:
+            effect_stderr[n] = unc.stderr.get(n) if unc else None
+    k_tau = result.k_tau or {}
+    doc = to_document(
+        result.values,
+        result.effects,
+        stderr=stderr,
+        k_tau={k: k_tau.get(k) for k in ("alpha", "beta", "gamma")} if k_tau else None,
+        rig=logs[0].meta.rig.to_dict(),
+    )
+    doc["effects_stderr"] = effect_stderr
+    doc["k_tau_quality"] = k_tau.get("quality")
+    doc["fitted"] = list(result.free)
+    doc["identifiability"] = unc.to_json() if unc else None
+    doc["fit"] = {
+        "logs": [str(getattr(l, "path", "")) for l in logs],
+        "loss": result.loss,
+        "steps": result.steps,
+        "converged": result.converged,
+        "wall_s": result.wall_s,
+        "windows": int(result.windows.count),
+        "window_samples": int(result.windows.length),
+        "per_log": [
+            {"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)
+        ],
+        "noise_std": [
+            dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma
+        ],
+        "start": result.start.get("chosen"),
+    }
+    return doc

@@ -1,0 +1,190 @@
+"""Standard errors and identifiability at the optimum.
+
+Gauss-Newton: with the normalised residuals r(z) and their Jacobian A over every
+fitted coordinate (globals and per-window nuisances), the information is A^T A
+and the noise scale s^2 = r.r / (n - P) is estimated from the residuals. The
+plain estimate Cov = s^2 (A^T A)^-1 assumes white residuals; inside a window they
+are not (quantisation of a slow signal, small model errors that persist along a
+trajectory), so the default is the cluster-robust sandwich over windows,
+Cov = (A^T A)^-1 (sum_w g_w g_w^T) (A^T A)^-1 with g_w = A_w^T r_w, which holds
+whatever the correlation inside a window. (`method="gn"` instead inflates the
+plain estimate by the residuals' integrated autocorrelation time.)
+
+A parameter is *not identifiable* when its relative standard error exceeds a
+threshold, or when it carries weight in a near-null direction of the global
+information (nuisances eliminated by a Schur complement, scaled to unit
+diagonal): then the report gives that direction instead of a number.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+
+from ._fit import FitResult, residuals
+
+
+@dataclasses.dataclass
+class Uncertainty:
+    stderr: dict[str, float | None]  # physical units; None where not identifiable
+    rel_stderr: dict[str, float]
+    identifiable: dict[str, bool]
+    reasons: dict[str, str]
+    null_directions: list[dict[str, float]]  # unit vectors in the fitted coordinates (log: relative change)
+    noise_scale: float  # s, the residual RMS per degree of freedom
+    autocorrelation_time: float
+    correlation: np.ndarray  # between the global parameters in `names`
+    cov_z: np.ndarray  # their covariance in the fitted coordinates
+    names: tuple[str, ...]  # the free parameters the outputs depend on
+
+    def mark_unresolved(self, name: str, reason: str) -> None:
+        """A parameter held (not fitted) because the data cannot resolve it."""
+        self.stderr[name], self.rel_stderr[name], self.identifiable[name] = None, math.inf, False
+        self.reasons[name] = reason
+
+    def to_json(self) -> dict:
+        return {
+            "noise_scale": self.noise_scale,
+            "autocorrelation_time": self.autocorrelation_time,
+            "rel_stderr": {k: (v if math.isfinite(v) else None) for k, v in self.rel_stderr.items()},
+            "not_identifiable": {k: self.reasons[k] for k, ok in self.identifiable.items() if not ok},
+            "null_directions": self.null_directions,
+        }
+
+
+def _autocorrelation_time(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) -> float:
+    """Mean integrated autocorrelation time of the scored residuals along the
+    windows, per channel (Sokal's window: stop at the first non-positive rho)."""
+    taus = []
+    W, L, C = r.shape
+    for c in range(C):
+        x = r[..., c]
+        m = weight[..., c] > 0
+        denom = np.sum((x * m) ** 2)
+        if denom == 0:
+            continue
+        tau = 1.0
+        for k in range(1, min(max_lag, L - 1)):
+            both = m[:, k:] & m[:, :-k]
+            rho = np.sum(x[:, k:] * x[:, :-k] * both) / denom
+            if rho <= 0:
+                break
+            tau += 2.0 * rho
+        taus.append(tau)
+    return float(np.mean(taus)) if taus else 1.0
+
+
+def uncertainty(
+    result: FitResult, rel_threshold: float = 0.5, null_ratio: float = 1e-9, method: str = "cluster"
+) -> Uncertainty:
+    """Standard errors of `result.free` (physical units): `method` "cluster" (the
+    sandwich over windows, default) or "gn" (s^2 tau (A^T A)^-1)."""
+    problem = result.problem
+    y = result.solution
+    jac = jax.jacfwd(residuals)(y, problem)
+    r = np.asarray(residuals(y, problem))
+    Jz = np.asarray(jac[0])
+    Jn = np.asarray(jac[1]).reshape(r.size, -1)
+    active = np.asarray(problem.mask) > 0
+    names = tuple(n for n, a in zip(problem.free, active, strict=True) if a)
+    Jz = Jz[:, active]
+    # Parameters the outputs do not depend on at all (L_a at 100 Hz: the current
+    # settles in microseconds) carry no information; leave them out of the algebra.
+    sens = np.linalg.norm(Jz, axis=0)
+    blind = sens <= 1e-9 * max(sens.max(), 1e-300)
+    seen = tuple(n for n, b in zip(names, blind, strict=True) if not b)
+    blind_names = tuple(n for n, b in zip(names, blind, strict=True) if b)
+    names = seen
+    Jz = Jz[:, ~blind]
+    A = np.concatenate([Jz, Jn], axis=1)
+    n_glob = Jz.shape[1]
+    n = result.windows.scored
+    dof = max(n - A.shape[1], 1)
+    s2 = float(r @ r) / dof
+    tau = _autocorrelation_time(r.reshape(problem.weight.shape), np.asarray(problem.weight))
+    info = A.T @ A
+    evals, evecs = np.linalg.eigh(info)
+    keep = evals > evals.max() * 1e-14
+    inv = (evecs[:, keep] / evals[keep]) @ evecs[:, keep].T
+    if method == "cluster":
+        # Cluster-robust (sandwich) covariance with the windows as clusters: it
+        # holds for any correlation of the residuals inside a window.
+        W = problem.weight.shape[0]
+        G = np.einsum("wkp,wk->wp", A.reshape(W, -1, A.shape[1]), r.reshape(W, -1))
+        meat = G.T @ G * (W / max(W - 1, 1)) * ((n - 1) / dof)
+        cov = (inv @ meat @ inv)[:n_glob, :n_glob]
+    elif method == "gn":
+        cov = s2 * tau * inv[:n_glob, :n_glob]
+    else:
+        raise ValueError(f"unknown method {method!r} (cluster, gn)")
+    se_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+    # Global information with the nuisances eliminated (Schur complement).
+    if Jn.shape[1]:
+        Inn = info[n_glob:, n_glob:]
+        Izn = info[:n_glob, n_glob:]
+        S = info[:n_glob, :n_glob] - Izn @ np.linalg.solve(
+            Inn + 1e-12 * np.eye(len(Inn)) * np.trace(Inn) / len(Inn), Izn.T
+        )
+    else:
+        S = info
+    d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+    Sn = S / np.outer(d, d)
+    lam, V = np.linalg.eigh(Sn)
+    coords = dict(zip(problem.free, problem.coords, strict=True))
+    values = result.values
+    stderr, rel, ident, reasons = {}, {}, {}, {}
+    null_dirs = []
+    weak = lam < lam.max() * null_ratio
+    in_null = np.zeros(n_glob, bool)
+    for k in np.flatnonzero(weak):
+        # back from unit-diagonal to the fitted coordinates (relative changes for
+        # log-parametrised quantities): the direction a user can read
+        v = V[:, k] / d
+        v = v / np.linalg.norm(v)
+        in_null |= np.abs(v) > 0.3
+        null_dirs.append({names[j]: float(v[j]) for j in np.argsort(-np.abs(v)) if abs(v[j]) > 0.05})
+    dscale = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.outer(np.maximum(dscale, 1e-300), np.maximum(dscale, 1e-300))
+    for j, name in enumerate(names):
+        transform, scale, lo, hi = coords[name]
+        v = values[name]
+        if transform == "log":
+            se = abs(v) * se_z[j]
+        elif transform == "logit":
+            s = (v - lo) / (hi - lo)
+            se = (hi - lo) * s * (1 - s) * se_z[j]
+        else:
+            se = scale * se_z[j]
+        rel[name] = float(se / abs(v)) if v != 0 else math.inf
+        if in_null[j]:
+            ident[name], reasons[name] = (
+                False,
+                "in a near-null direction of the information (see null_directions)",
+            )
+        elif transform == "log" and se_z[j] > rel_threshold:
+            ident[name], reasons[name] = False, f"relative standard error {rel[name]:.3g} > {rel_threshold}"
+        else:
+            ident[name], reasons[name] = True, ""
+        stderr[name] = float(se) if ident[name] else None
+    for name in blind_names:
+        stderr[name], rel[name], ident[name] = None, math.inf, False
+        reasons[name] = "the outputs do not depend on it in this log (zero sensitivity)"
+    return Uncertainty(
+        stderr=stderr,
+        rel_stderr=rel,
+        identifiable=ident,
+        reasons=reasons,
+        null_directions=null_dirs,
+        noise_scale=math.sqrt(s2),
+        autocorrelation_time=tau,
+        correlation=corr,
+        cov_z=cov,
+        names=names,
+    )
+
+
+__all__ = ["Uncertainty", "uncertainty"]

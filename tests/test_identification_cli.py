@@ -1,0 +1,116 @@
+"""python -m identification: fit and simulate end to end; bad input exits 2 with
+one line."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from identification.__main__ import main
+from tsa_jax import logs
+from tsa_jax._cli import run
+from tsa_jax.synth import SynthConfig, generate
+
+
+@pytest.fixture(autouse=True)
+def _no_cache(monkeypatch):
+    monkeypatch.setenv("TSA_JAX_CACHE", "off")
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    log, truth = generate(SynthConfig(duration_s=20.0, seed=31))
+    path = logs.write_log(d / "run.csv", log)
+    (d / "run.truth.json").write_text(json.dumps(truth))
+    return path
+
+
+def _one_line_error(capsys, argv, *needles):
+    assert run(main, argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for n in needles:
+        assert n in err, err
+    return err
+
+
+def test_help():
+    res = subprocess.run(
+        [sys.executable, "-m", "identification", "fit", "--help"], capture_output=True, text=True
+    )
+    assert res.returncode == 0 and "params.json" in res.stdout
+
+
+def test_fit_then_simulate(short_log, tmp_path, capsys):
+    out = tmp_path / "params.json"
+    plots = tmp_path / "plots"
+    assert main(["fit", str(short_log), "-o", str(out), "--plots", str(plots), "--quiet"]) == 0
+    doc = json.loads(out.read_text())
+    truth = json.loads(short_log.with_name("run.truth.json").read_text())["truth"]["values"]
+    assert doc["schema"] == "tsa-params/1"
+    assert doc["params"]["R"] == pytest.approx(truth["R"], rel=0.02)
+    assert doc["stderr"]["L_a"] is None
+    assert sorted(p.name for p in plots.iterdir()) == [
+        "fit_channels.png",
+        "fit_params.png",
+        "fit_residuals.png",
+    ]
+    printed = capsys.readouterr().out
+    assert "not identifiable" in printed and "wrote" in printed
+
+    pred = tmp_path / "pred.csv"
+    assert main(["simulate", "--params", str(out), str(short_log), "-o", str(pred)]) == 0
+    p, m = logs.read_log(pred), logs.read_log(short_log)
+    np.testing.assert_array_equal(p.t, m.t)
+    np.testing.assert_array_equal(p.u, m.u)
+    assert list(p.columns()) == list(m.columns())
+    # an open-loop replay of the same input from the fitted model follows the log
+    assert np.sqrt(np.mean((p.x - m.x) ** 2)) < 1e-3
+    assert np.sqrt(np.mean((p.f - m.f) ** 2)) < 0.5
+
+
+def test_simulate_accepts_a_minimal_params_file(short_log, tmp_path):
+    params = tmp_path / "min.json"
+    params.write_text(
+        json.dumps({"params": {"R": 9.7, "K_t": 0.1186, "K_b": 0.0611}, "effects": {}, "rig": {}})
+    )
+    assert main(["simulate", "--params", str(params), str(short_log), "-o", str(tmp_path / "p.csv")]) == 0
+
+
+def test_missing_sidecar_exits_2(short_log, tmp_path, capsys):
+    lone = tmp_path / "lone.csv"
+    lone.write_text(short_log.read_text())
+    _one_line_error(capsys, ["fit", str(lone), "-o", str(tmp_path / "p.json")], "sidecar missing")
+
+
+def test_wrong_columns_exit_2(short_log, tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    text = short_log.read_text().replace("f_N", "force", 1)
+    bad.write_text(text)
+    bad.with_suffix(".json").write_text(short_log.with_suffix(".json").read_text())
+    _one_line_error(capsys, ["fit", str(bad), "-o", str(tmp_path / "p.json")], "f_N", "missing")
+
+
+def test_non_increasing_time_exits_2(short_log, tmp_path, capsys):
+    lines = short_log.read_text().splitlines()
+    lines[10], lines[11] = lines[11], lines[10]
+    bad = tmp_path / "swap.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    bad.with_suffix(".json").write_text(short_log.with_suffix(".json").read_text())
+    _one_line_error(capsys, ["fit", str(bad), "-o", str(tmp_path / "p.json")], "row 11", "t_s")
+
+
+def test_unknown_option_values_exit_2(short_log, tmp_path, capsys):
+    _one_line_error(
+        capsys,
+        ["fit", str(short_log), "-o", str(tmp_path / "p.json"), "--effects", "magic"],
+        "unknown effect",
+    )
+    _one_line_error(
+        capsys,
+        ["simulate", "--params", str(tmp_path / "none.json"), str(short_log), "-o", str(tmp_path / "x.csv")],
+        "not found",
+    )
