@@ -335,5 +335,5 @@ def fit(
         per_log=per_log_vals,
         windows=win,
         sigma=sigma,
-        start={"chosen": "equation error" if best is not values else "given", "scores": scores},
+        start={"chosen": "equation error" if best is not values else "given", "scores": scores, "values": best},
     )

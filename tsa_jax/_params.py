@@ -115,6 +115,9 @@ class Params(eqx.Module):
     i_off: Array
     rho: Array
     kappa: Array
+    # Weights of a plant's `extra` force/torque term (an off-catalogue mechanism
+    # or a learned correction); empty when the plant has none.
+    extra: Array = eqx.field(default_factory=lambda: jnp.zeros(0))
 
     @classmethod
     def nominal(cls, dtype=None, **overrides) -> Params:
@@ -136,6 +139,11 @@ class Params(eqx.Module):
 
     def replace(self, **values) -> Params:
         """A copy with the named leaves replaced (values cast to the leaf dtype)."""
+        if "extra" in values:
+            extra = jnp.asarray(values.pop("extra"), jnp.result_type(self.R))
+            self = eqx.tree_at(lambda p: p.extra, self, extra)
+            if not values:
+                return self
         unknown = set(values) - set(SPECS)
         if unknown:
             raise KeyError(f"unknown parameter(s): {sorted(unknown)}")

@@ -43,12 +43,18 @@ class TSAPlant(AbstractPlant):
 
     `terms` names the catalogue effects whose terms are compiled in (all by
     default). It exists so that tests can check, bit for bit, that an effect at
-    zero equals the model without its term; everything else uses the default and
-    selects effects through parameter values.
+    zero equals the model without its term, and so that a fit of fewer effects
+    compiles a smaller graph; effects are selected through parameter values.
+    `extra` adds a force/torque term outside the catalogue (a synthetic hidden
+    mechanism, or the learned correction of `identification`).
     """
 
     rig: Rig
     terms: frozenset = eqx.field(static=True, default=frozenset(EFFECT_NAMES))
+    # An extra mechanism outside the catalogue: a hashable callable
+    # `extra(theta, omega, x, v, weights) -> (force on the load [N], torque on the
+    # shaft [N m])`, weights from `params.extra`. None: no such term.
+    extra: object = eqx.field(static=True, default=None)
 
     state_names: ClassVar[tuple[str, ...]] = ("theta", "omega", "i", "x", "v")
     output_names: ClassVar[tuple[str, ...]] = ("theta", "i", "x", "f")
@@ -127,9 +133,19 @@ class TSAPlant(AbstractPlant):
             f_slope = f_slope + jnp.abs(params.f_asym)
         d_friction = f_slope * (1.0 - t_v * t_v) / V_EPS
         force = (s.F_z - rig.m * rig.g - rig.k_ext * (x - rig.x_ext)) - friction - params.c_v * v
-        a_v = force / rig.m
         pl = s.p / s.l
         d_force = params.c_v + d_friction + jnp.where(s.taut, rig.n * params.c_s * pl * pl, 0.0)
+        if self.extra is not None:
+            w = params.extra
+            f_x, df_dv = jax.jvp(lambda vv: self.extra(theta, omega, x, vv, w)[0], (v,), (jnp.ones_like(v),))
+            t_x, dt_dw = jax.jvp(lambda ww: self.extra(theta, ww, x, v, w)[1], (omega,), (jnp.ones_like(omega),))
+            force = force + f_x
+            # only damping-like slopes enter the implicit factor (smoothly: a
+            # kink here would make the discrete map discontinuous)
+            d_force = d_force + _smooth_positive(-df_dv, 1.0)
+            a_w = a_w + t_x / params.J
+            d_torque = d_torque + _smooth_positive(-dt_dw, 1e-6)
+        a_v = force / rig.m
         return a_w, a_v, d_torque, d_force, s
 
     def rates(self, y, u, params: Params):
@@ -264,6 +280,11 @@ class TSAPlant(AbstractPlant):
 
         l = jax.lax.fori_loop(0, iterations, body, rig.l0 + jnp.zeros_like(q))
         return jnp.sqrt(jnp.maximum(l * l - q * q, 1e-12))
+
+
+def _smooth_positive(x, c):
+    """max(x, 0), smoothed over a width c: (x + sqrt(x^2 + c^2)) / 2."""
+    return 0.5 * (x + jnp.sqrt(x * x + c * c))
 
 
 def hermite_delay(y, ydot, s, dt):

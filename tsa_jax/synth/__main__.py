@@ -13,6 +13,7 @@ from .._effects import EFFECTS, effects_from_public
 from .._params import BASELINE_NAMES
 from .._rigconfig import RigConfig
 from ._generate import SynthConfig, generate
+from ._hidden import parse_hidden
 
 # Moderate sizes, used when --effect names an effect without values.
 DEFAULT_EFFECTS = {
@@ -100,6 +101,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rest", type=float, default=1.0, help="seconds at rest at the start (default 1)")
     p.add_argument("--step-v", type=float, default=3.0, help="voltage-step amplitude (steps)")
     p.add_argument("--step-s", type=float, default=0.05, help="voltage-step hold time (steps)")
+    p.add_argument("--hidden", metavar="KIND:k=v,...",
+                   help="a mechanism outside the catalogue, for blind tests: sticky:lo=M,hi=M,f=N "
+                   "(extra guide friction on lo<x<hi) or cable:x_h=M,k=N/m (a cable pulling down above x_h)")
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiply every sensor noise")
     p.add_argument("--notes", default="", help="free text for the sidecar")
     return p
@@ -120,7 +124,9 @@ def main(argv=None) -> int:
             if k not in known:
                 raise ValueError(f"--rig {k}: unknown rig key ({', '.join(sorted(known))})")
             rig[k] = v
+        hidden = parse_hidden(args.hidden) if args.hidden else (None, (), None)
         cfg = SynthConfig(
+            hidden=hidden[0], hidden_weights=hidden[1], hidden_info=hidden[2],
             rig=RigConfig.from_dict(rig),
             values=values,
             duration_s=args.duration,

@@ -43,6 +43,7 @@ class SynthConfig:
     rate_hz: float = 100.0
     substeps: int = 20
     seed: int = 0
+    noise_seed: int | None = None  # sensor noise alone; default: from `seed`
     excitation: str = "multisine"  # or "steps": open-loop voltage steps
     pretwist_rev: float = 5.0
     max_rev: float = 35.0
@@ -55,6 +56,9 @@ class SynthConfig:
     step_s: float = 0.05
     noise_scale: float = 1.0
     notes: str = ""
+    hidden: object = None  # an off-catalogue mechanism (tsa_jax.synth._hidden), TSAPlant(extra=...)
+    hidden_weights: tuple = ()
+    hidden_info: dict | None = None
 
 
 def safe_twist_range(cfg: SynthConfig, r: float) -> tuple[float, float]:
@@ -95,9 +99,10 @@ def multisine(rng: np.random.Generator, t: np.ndarray, lo: float, hi: float, res
 
 def _truth_params(cfg: SynthConfig, dtype) -> tuple[TSAPlant, Params, np.ndarray, float]:
     rig = cfg.rig.rig(dtype)
-    plant = TSAPlant(rig)
+    plant = TSAPlant(rig, extra=cfg.hidden)
     vals = dict(cfg.values)
     params = Params.nominal(dtype, **{k: v for k, v in vals.items() if k != "p0"})
+    params = params.replace(extra=jnp.asarray(cfg.hidden_weights, dtype))
     theta0 = cfg.pretwist_rev * TWO_PI
     theta0 = round(theta0 / cfg.rig.encoder_rad_per_count) * cfg.rig.encoder_rad_per_count
     F0 = float(rig.m * rig.g + rig.k_ext * (0.0 - rig.x_ext))
@@ -186,7 +191,7 @@ def generate(cfg: SynthConfig) -> tuple[Log, dict]:
     if closed and (theta_true.max() > hi * 1.05 or theta_true.min() < 0):
         raise RuntimeError(f"twist left the safe range: [{theta_true.min():.1f}, {theta_true.max():.1f}] rad")
     sensors = SensorModel.seed_rig(cfg.rig, cfg.noise_scale)
-    meas = sensors.measure(outputs, rng)
+    meas = sensors.measure(outputs, rng if cfg.noise_seed is None else np.random.default_rng([cfg.noise_seed, 1]))
     effects = [e for e, spec in EFFECTS.items() if any(truth_values[k] != 0.0 for k in spec.internal)]
     meta = LogMeta(
         sample_rate_hz=cfg.rate_hz,
@@ -204,12 +209,14 @@ def generate(cfg: SynthConfig) -> tuple[Log, dict]:
         rig=cfg.rig.to_dict(),
         truth={
             "seed": cfg.seed,
+            "noise_seed": cfg.noise_seed,
             "excitation": cfg.excitation,
             "sensors": sensors.truth(),
             "duration_s": cfg.duration_s,
             "rate_hz": cfg.rate_hz,
             "substeps": cfg.substeps,
             "twist_range_rad": [lo, hi],
+            "hidden": cfg.hidden_info,
             "values": truth_values,
         },
     )
