@@ -50,6 +50,19 @@ EFFECTS: dict[str, EffectSpec] = {
 }
 EFFECT_NAMES: tuple[str, ...] = tuple(EFFECTS)
 
+# Moderate sizes, used where a command line names an effect without values
+# (`python -m tsa_jax.synth --effect NAME`, `python -m hil.emulator --effect NAME`).
+DEFAULT_EFFECTS: dict[str, dict[str, float]] = {
+    "asymmetric_friction": {"f_up": 0.52, "f_down": 0.14},
+    "strand_friction": {"mu_s": 0.15},
+    "motor_coulomb": {"tau_c": 0.01},
+    "deadzone": {"u_dz": 0.6},
+    "sensor_delay": {"d": 0.02},
+    "current_offset": {"i_off": 0.05},
+    "radius_growth": {"rho": 0.004},
+    "nonlinear_stiffness": {"kappa": 3000.0},
+}
+
 
 def effect_to_public(name: str, values: dict[str, float]) -> dict[str, float]:
     """Internal values (a flat dict of `Params` names, `f_c` included) -> the

@@ -433,6 +433,8 @@ class LogWriter:
     at most the last `flush_s` of data and the file stays readable.
     """
 
+    BUFFER_BYTES = 1 << 22  # 4 MiB: 100 ms of rows at 1 kHz is ~25 kB
+
     def __init__(self, path, meta: LogMeta, columns, flush_s: float = 0.1):
         import time
 
@@ -442,7 +444,10 @@ class LogWriter:
         if missing:
             raise ValueError(f"LogWriter needs the columns {missing}")
         sidecar_path(self.path).write_text(json.dumps(meta.to_json(), indent=2) + "\n")
-        self._fh = open(self.path, "w", newline="")
+        # A buffer far larger than `flush_s` of rows, so that the OS only ever
+        # receives whole rows (at `flush`): the file on disk always ends at a
+        # row boundary, readable mid-run and after a crash.
+        self._fh = open(self.path, "w", newline="", buffering=self.BUFFER_BYTES)
         self._fh.write(",".join(self.columns) + "\n")
         self._flush_s = flush_s
         self._clock = time.monotonic
@@ -456,8 +461,12 @@ class LogWriter:
         self._fh.write(",".join(_fmt(float(v)) for v in row) + "\n")
         now = self._clock()
         if now - self._last >= self._flush_s:
-            self._fh.flush()
-            self._last = now
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the rows written so far to the OS (whole rows only)."""
+        self._fh.flush()
+        self._last = self._clock()
 
     def close(self) -> None:
         if self._fh.closed:

@@ -114,6 +114,19 @@ class NumpyTSA:
         theta, omega, i, x, v = y
         return theta, i + self.p["i_off"], x, self.force(theta, omega, x, v)
 
+    def equilibrium_length(self, theta, tension_force, iterations: int = 8):
+        """Axial length p [m] at which the string pulls `tension_force` [N] at
+        twist `theta`, at rest (the fixed point of `TSAPlant.equilibrium_length`)."""
+        P = self.p
+        q = theta * P["r"] * (1.0 + P["rho"] * theta / _TWO_PI)
+        l = self.l0 + np.zeros_like(np.asarray(q, float))
+        for _ in range(iterations):
+            p = np.sqrt(np.maximum(l * l - q * q, 1e-12))
+            T = tension_force * l / (self.n * p)
+            delta = 2.0 * T / (P["k_s"] * (1.0 + np.sqrt(1.0 + 4.0 * P["kappa"] * T / P["k_s"])))
+            l = self.l0 + delta
+        return np.sqrt(np.maximum(l * l - q * q, 1e-12))
+
     def simulate(self, u: np.ndarray, y0, dt: float, substeps: int = 10) -> np.ndarray:
         """Outputs `(..., N, 4)` (no sensor delay) for inputs `u` of shape `(..., N)`."""
         u = np.asarray(u, float)

@@ -9,46 +9,12 @@ import sys
 from pathlib import Path
 
 from .._cli import Parser
-from .._effects import EFFECTS, effects_from_public
+from .._cli import effect_arg as _effect
+from .._cli import kv_arg as _kv
+from .._effects import DEFAULT_EFFECTS, EFFECTS, effects_from_public  # noqa: F401 (DEFAULT_EFFECTS re-exported)
 from .._params import BASELINE_NAMES
 from .._rigconfig import RigConfig
 from ._generate import SynthConfig, generate
-
-# Moderate sizes, used when --effect names an effect without values.
-DEFAULT_EFFECTS = {
-    "asymmetric_friction": {"f_up": 0.52, "f_down": 0.14},
-    "strand_friction": {"mu_s": 0.15},
-    "motor_coulomb": {"tau_c": 0.01},
-    "deadzone": {"u_dz": 0.6},
-    "sensor_delay": {"d": 0.02},
-    "current_offset": {"i_off": 0.05},
-    "radius_growth": {"rho": 0.004},
-    "nonlinear_stiffness": {"kappa": 3000.0},
-}
-
-
-def _kv(text: str) -> tuple[str, float]:
-    key, sep, value = text.partition("=")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        return key.strip(), float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{key}: not a number: {value!r}") from None
-
-
-def _effect(text: str) -> tuple[str, dict]:
-    name, _, rest = text.partition(":")
-    if name not in EFFECTS:
-        raise argparse.ArgumentTypeError(f"unknown effect {name!r}; known: {', '.join(EFFECTS)}")
-    values = dict(DEFAULT_EFFECTS[name])
-    if rest:
-        for item in rest.split(","):
-            k, v = _kv(item)
-            if k not in values:
-                raise argparse.ArgumentTypeError(f"effect {name} takes {', '.join(values)}, not {k!r}")
-            values[k] = v
-    return name, values
 
 
 def parser() -> argparse.ArgumentParser:
