@@ -28,12 +28,14 @@ class PDOnXTestDouble:
     def __init__(self, kp=3.0, kd=0.05, rate_hz=100.0, r=8e-4, l0=0.5, K_b=0.0611, limits=None):
         self.kp, self.kd, self.rate_hz = float(kp), float(kd), float(rate_hz)
         self.r, self.l0, self.K_b = float(r), float(l0), float(K_b)
+        # 8 V keeps the current of a full reversal (8 V against the back-EMF of
+        # ~100 rad/s) under 1.5 A.
         self.limits = limits or {
-            "supply_v": 12.0,
+            "supply_v": 8.0,
             "theta_min_rad": 2.0 * TWO_PI,
             "theta_max_rad": 38.0 * TWO_PI,
             "f_max_N": 60.0,
-            "i_max_A": 1.5,
+            "i_max_A": 2.0,
         }
         self.steps = 0
 

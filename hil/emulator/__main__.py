@@ -79,6 +79,12 @@ def parser() -> Parser:
         default=P.VERSION,
         help=f"protocol version the device speaks (default {P.VERSION}; others are refused)",
     )
+    d.add_argument(
+        "--watchdog-ms",
+        type=float,
+        default=50.0,
+        help="watchdog timeout (default 50, the firmware's; longer only to run on a noisy machine)",
+    )
     d.add_argument("--corrupt-rate", type=float, default=0.0, help="probability that a byte is corrupted")
     d.add_argument("--drop-rate", type=float, default=0.0, help="probability that a frame is lost")
     d.add_argument("--latency-ms", type=float, default=0.0, help="latency added to every frame, each way")
@@ -116,6 +122,8 @@ def build(args) -> tuple[RigModel, DeviceSpec, Faults]:
     for name in ("corrupt_rate", "drop_rate"):
         if not 0.0 <= getattr(args, name) < 1.0:
             raise ValueError(f"--{name.replace('_', '-')} must be in [0, 1)")
+    if not 1.0 <= args.watchdog_ms <= 65535:
+        raise ValueError("--watchdog-ms must be in [1, 65535]")
     if args.baud <= 0 or args.substep_us <= 0 or args.latency_ms < 0 or args.noise_scale < 0:
         raise ValueError("--baud and --substep-us must be positive, --latency-ms and --noise-scale >= 0")
     if not 0 <= args.protocol_version <= 255:
@@ -138,6 +146,7 @@ def build(args) -> tuple[RigModel, DeviceSpec, Faults]:
         force_lsb_mN=int(round(model.sensors.f.quantum * 1e3)),
         supply_mV=int(round(rig.supply_v * 1000)),
         version=args.protocol_version,
+        watchdog_s=args.watchdog_ms * 1e-3,
     )
     faults = Faults(args.corrupt_rate, args.drop_rate, args.latency_ms * 1e-3, args.disconnect_at)
     return model, spec, faults
@@ -174,7 +183,12 @@ def main(argv=None) -> int:
         emu.close()
         if events is not None:
             events.close()
-    print(f"hil.emulator: exit ({why})", file=sys.stderr, flush=True)
+    print(
+        f"hil.emulator: exit ({why}); its own stalls: {emu.stalls} ({emu.stalled_s * 1e3:.0f} ms, "
+        "device time paused over them)",
+        file=sys.stderr,
+        flush=True,
+    )
     return 0
 
 

@@ -20,6 +20,7 @@ from .port import PtyPort
 from .rig import RigModel
 
 TICK_S = 1e-3  # the firmware's housekeeping period
+STALL_S = 0.005  # woke this much later than asked: the emulator was descheduled
 MAX_LAG_S = 0.05  # behind by more than this (descheduled), skip ticks rather than replay them
 
 
@@ -39,6 +40,9 @@ class Emulator:
         self._t0 = time.monotonic()
         self._now_event = 0.0
         self._last_event_flush = 0.0
+        self._dirty = False
+        self.stalls = 0
+        self.stalled_s = 0.0
 
     def stop(self) -> None:
         self._stop = True
@@ -55,8 +59,6 @@ class Emulator:
 
     def _log_events(self, t: float, force: bool = False) -> None:
         events = self.device.events
-        if not events:
-            return
         self.device.events = []
         for te, name, info in events:
             if self._events is not None:
@@ -64,9 +66,11 @@ class Emulator:
             if name not in ("command", "rx_error") and (self._verbose or name in ("fault", "refused")):
                 detail = " ".join(f"{k}={v}" for k, v in info.items())
                 print(f"hil.emulator: t={te:.4f} s {name} {detail}".rstrip(), file=sys.stderr, flush=True)
-        if self._events is not None and (force or t - self._last_event_flush >= 0.1):
+        self._dirty = self._dirty or bool(events)
+        if self._events is not None and self._dirty and (force or t - self._last_event_flush >= 0.1):
             self._events.flush()
             self._last_event_flush = t
+            self._dirty = False
 
     def _note(self, t: float, name: str, **info) -> None:
         self.device.events.append((t, name, info))
@@ -166,10 +170,19 @@ class Emulator:
             if rel is not None:
                 wake.append(rel)
             timeout = max(0.0, min(wake) - self.now())
+            expected = self.now() + timeout
             try:
                 ready, _, _ = select.select([fd], [], [], timeout)
             except InterruptedError:
                 continue
+            stall = self.now() - expected
+            if stall > STALL_S:
+                # The emulator itself was not running (a shared machine, a paused
+                # VM): a real device does not share the host's CPU, so device time
+                # stands still over the emulator's own stalls.
+                self._t0 += stall
+                self.stalls += 1
+                self.stalled_s += stall
             if ready:
                 pieces = self.port.receive(self.now())
                 if pieces:

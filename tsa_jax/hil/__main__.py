@@ -163,8 +163,6 @@ def cmd_run(args, load_controller) -> int:
         trajectory = parse_trajectory(args.trajectory)
         ctrl_rate = getattr(ctrl, "rate_hz", None)
         rate = args.rate or ctrl_rate or 100.0
-        if ctrl_rate and abs(rate - ctrl_rate) > 1e-9:
-            err(f"warning: the controller was designed for {ctrl_rate:g} Hz; running it at {rate:g} Hz")
         config = RunConfig(
             rate_hz=rate,
             duration_s=args.duration,
@@ -177,6 +175,8 @@ def cmd_run(args, load_controller) -> int:
             progress_s=0.0 if args.quiet else 5.0,
         )
         limits = _limits(args, ctrl)
+        if ctrl_rate and abs(rate - ctrl_rate) > 1e-9:
+            err(f"warning: the controller was designed for {ctrl_rate:g} Hz; running it at {rate:g} Hz")
         args.log.parent.mkdir(parents=True, exist_ok=True)
         with open(args.log, "a"):
             pass  # writable? (fails here, as bad input, rather than after the handshake)

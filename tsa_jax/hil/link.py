@@ -50,7 +50,7 @@ class SerialLink:
         except serial.SerialTimeoutException:
             raise LinkError(f"{self.port}: write timed out (device not reading)") from None
         except (serial.SerialException, OSError) as e:
-            raise LinkError(f"{self.port}: write failed: {_reason(e)}") from None
+            raise LinkError(f"{self.port}: {_failure('write', e)}") from None
         if n != len(data):
             raise LinkError(f"{self.port}: short write ({n} of {len(data)} bytes)")
         self.bytes_out += n
@@ -81,7 +81,7 @@ class SerialLink:
         except (BlockingIOError, InterruptedError):
             return False
         except OSError as e:
-            raise LinkError(f"{self.port}: read failed: {_reason(e)} (device disconnected?)") from None
+            raise LinkError(f"{self.port}: {_failure('read', e)}") from None
         if not data:
             raise LinkError(f"{self.port}: device disconnected (end of file)")
         self.bytes_in += len(data)
@@ -111,3 +111,12 @@ def _reason(e: BaseException) -> str:
         return e.strerror
     text = str(e).strip()
     return text.splitlines()[0] if text else type(e).__name__
+
+
+def _failure(what: str, e: BaseException) -> str:
+    """'device disconnected' for the errors a vanished port gives, else the reason."""
+    errno_ = getattr(e, "errno", None)
+    text = str(e)
+    if errno_ in (5, 6, 19) or "Errno 5]" in text or "Errno 6]" in text or "Input/output error" in text:
+        return f"device disconnected ({what}: input/output error)"
+    return f"{what} failed: {_reason(e)}"

@@ -27,6 +27,8 @@ from .link import LinkError
 from .safety import DEVICE_MARGIN, HostLimits, SafetyMonitor, SafetyStop
 from .session import DeviceInfo, DeviceSession
 
+_TWO_PI = 2.0 * math.pi
+
 
 class Interrupted(RuntimeError):
     """A signal asked the run to stop."""
@@ -146,21 +148,22 @@ def run(
             raise LinkError("no telemetry after the handshake")
         if not limits.theta_min <= m0.theta <= limits.theta_max:
             raise SafetyStop(
-                f"twist {m0.theta / 2 / math.pi:.2f} rev is outside the limits "
-                f"[{limits.theta_min / 2 / math.pi:.2f}, {limits.theta_max / 2 / math.pi:.2f}] rev; not arming"
+                f"twist {m0.theta / _TWO_PI:.2f} rev is outside the limits "
+                f"[{limits.theta_min / _TWO_PI:.2f}, {limits.theta_max / _TWO_PI:.2f}] rev; not arming"
             )
         if m0.f > limits.f_max:
             raise SafetyStop(f"force {m0.f:.2f} N is above the limit {limits.f_max:.2f} N; not arming")
         supply = min(limits.supply_v, info.supply_v)
         trajectory.start(m0.x)
         controller.reset(meas_dict(0.0, m0))
-        session.arm()
-        armed = True
-        report(f"armed {info.firmware_id} at {config.rate_hz:g} Hz for {config.duration_s:g} s")
         last_meas = m0
         next_report = config.progress_s
+        report(f"arming {info.firmware_id}: {config.rate_hz:g} Hz for {config.duration_s:g} s")
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (its garbage is acyclic)
+        session.arm()
+        armed = True
+        session.command(0.0)  # the watchdog runs from ARM: feed it before the first tick
         ticker.start()
         while ticker.next_index < n_ticks:
             tick = ticker.wait()
