@@ -24,7 +24,7 @@ import time
 
 from .clock import Ticker
 from .link import LinkError
-from .safety import DEVICE_MARGIN, HostLimits, SafetyMonitor, SafetyStop
+from .safety import DEVICE_MARGIN, HostLimits, MissingTelemetry, SafetyMonitor, SafetyStop
 from .session import DeviceInfo, DeviceSession
 
 _TWO_PI = 2.0 * math.pi
@@ -219,6 +219,8 @@ def run(
         result.message = f"completed {config.duration_s:g} s"
     except Interrupted as e:
         result = RunResult("interrupted", str(e))
+    except MissingTelemetry as e:  # the link has failed, whatever the device does
+        result = RunResult("link", str(e))
     except SafetyStop as e:
         result = RunResult("safety", str(e))
     except LinkError as e:
