@@ -55,8 +55,8 @@ def test_sine_offset_phase_hold():
     assert s(2.5)[0] == pytest.approx(0.02)
 
 
-def test_trapezoid_shape():
-    tr = parse_trajectory("trapezoid:amp=0.01,period=8,hold=0")
+def test_trapezoid_sharp_corners():
+    tr = parse_trajectory("trapezoid:amp=0.01,period=8,blend=0,hold=0")
     assert isinstance(tr, Trapezoid) and tr.ramp == 2.0
     tr.start(0.0)
     assert tr(1.0) == pytest.approx((0.005, 0.005, 0.0))
@@ -64,6 +64,19 @@ def test_trapezoid_shape():
     assert tr(5.0) == pytest.approx((0.005, -0.005, 0.0))
     assert tr(7.0) == pytest.approx((0.0, 0.0, 0.0))
     assert tr(9.0)[0] == pytest.approx(0.005)  # periodic
+
+
+def test_trapezoid_blended_is_smooth_and_consistent():
+    tr = parse_trajectory("trapezoid:amp=0.01,period=8,hold=0.5")
+    assert tr.blend == 0.5
+    tr.start(0.001)
+    ts = np.linspace(0.0, 17.0, 3401)
+    xs = np.array([tr(t) for t in ts])
+    assert xs[:, 0].min() == pytest.approx(0.001) and xs[:, 0].max() == pytest.approx(0.011)
+    assert np.abs(np.diff(xs[:, 1])).max() < 2e-4  # continuous speed (a sharp corner jumps 6.7e-3)
+    for t in (0.7, 1.1, 2.3, 4.6, 4.9, 6.0, 8.8):
+        assert tr(t)[1] == pytest.approx(numeric_derivative(tr, t), abs=1e-7)
+        assert tr(t)[2] == pytest.approx(numeric_derivative(tr, t, k=1), abs=1e-5)
 
 
 def test_csv_reference(tmp_path):
@@ -89,6 +102,7 @@ def test_csv_reference(tmp_path):
         ("sine:amp=x,period=1", "not a number"),
         ("sine:amp=0.01,period=1,speed=2", "sine takes"),
         ("trapezoid:amp=0.01,period=4,ramp=3", "ramp must be"),
+        ("trapezoid:amp=0.01,period=4,ramp=1,blend=0.6", "blend must be"),
         ("csv:", "needs a path"),
         ("csv:/nonexistent/ref.csv", "No such file"),
     ],

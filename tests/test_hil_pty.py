@@ -155,7 +155,8 @@ def test_sine_run_tracks_and_logs(emulator, controller, tmp_path):
         "tracking"
     ]
     data = read_log(log)  # tsa-log/1, as identification reads it
-    assert len(data) == res["samples"] == 1000 - res["timing"]["skipped"]
+    assert len(data) == res["samples"] == 1000  # skipped ticks too, flagged, on the uniform grid
+    assert (data.extra["skipped"] == 1).sum() == res["timing"]["skipped"]
     assert data.meta.sample_rate_hz == 100.0
     assert data.meta.extra["hil"]["simulated"] is True and "emulated rig" in data.meta.notes
     assert data.meta.rig.spring_k_n_per_m == 300.0
@@ -206,7 +207,7 @@ def test_dropped_frames_and_latency(emulator, controller, tmp_path):
     assert p.returncode == 0, p.stderr
     data = read_log(log)
     ok = data.extra["tlm_ok"] == 1
-    assert 0 < (~ok).sum() < 0.3 * len(ok)  # dropped SAMPLEs or TELEMETRY: ticks without telemetry
+    assert 0 < (~ok).sum() < 0.6 * len(ok)  # dropped SAMPLEs or TELEMETRY: ticks without telemetry
     assert np.median(data.extra["rtt_us"][ok]) > 4000  # 2 ms each way
 
 

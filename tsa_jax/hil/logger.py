@@ -15,6 +15,9 @@ row). Beyond the format's columns:
     overruns              missed deadlines so far (cumulative)
     tlm_ok                1 if this tick's telemetry came, 0 if the previous
                           measurement was repeated
+    skipped               1 for a tick the loop woke too late to run: the row
+                          holds the previous command and measurement (so the
+                          log stays on its uniform grid), 0 otherwise
     dev_t_s               device time of the sample [s]
     u_dev_V               voltage the device was applying when it sampled
     status                device status flags (hil/PROTOCOL.md)
@@ -31,7 +34,7 @@ from ..logs import LogMeta, LogWriter, sidecar_path
 
 COLUMNS = (
     "t_s", "u_V", "i_A", "theta_rad", "x_m", "f_N", "x_ref_m", "dx_ref_m_s",
-    "t_host_s", "late_us", "rtt_us", "ctrl_us", "busy_us", "overruns", "tlm_ok",
+    "t_host_s", "late_us", "rtt_us", "ctrl_us", "busy_us", "overruns", "tlm_ok", "skipped",
     "dev_t_s", "u_dev_V", "status", "rx_errors",
 )  # fmt: skip
 

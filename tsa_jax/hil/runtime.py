@@ -6,7 +6,10 @@ controller on it, send the COMMAND, log the row. The command therefore lags its
 measurement by the round trip and the controller's step (well under a period),
 not by a whole tick. A tick without telemetry repeats the previous command
 (feeding the device's watchdog), logs the previous measurement with
-`tlm_ok = 0`, and after `max_missing` such ticks in a row the run stops.
+`tlm_ok = 0`, and after `max_missing` such ticks in a row the run stops. A
+tick the loop wakes too late for is skipped (no exchange; the device holds the
+previous command) and logged as such (`skipped = 1`), so the log stays on its
+uniform grid.
 
 However the run ends (completed, a limit, a device fault, a link failure, a
 signal), the stop is the same: zero command, DISARM, the log closed with fsync,
@@ -165,8 +168,19 @@ def run(
         armed = True
         session.command(0.0)  # the watchdog runs from ARM: feed it before the first tick
         ticker.start()
+        last_k = -1
         while ticker.next_index < n_ticks:
             tick = ticker.wait()
+            for k in range(last_k + 1, min(tick.k, n_ticks)):  # skipped: hold, and say so
+                lm, tk = last_meas, k * period
+                xr, dxr, _ = trajectory(tk)
+                log.write(
+                    (
+                        tk, u, lm.i, lm.theta, lm.x, lm.f, xr, dxr, tick.t_wake, (tick.t_wake - tk) * 1e6,
+                        0.0, 0.0, 0.0, ticker.overruns, 0.0, 1.0, lm.dev_t, lm.u_dev, lm.status, lm.rx_errors,
+                    )
+                )  # fmt: skip
+            last_k = tick.k
             if tick.k >= n_ticks:  # ticks were skipped past the end
                 break
             if stop:
@@ -205,7 +219,7 @@ def run(
                     t, u, lm.i, lm.theta, lm.x, lm.f, x_ref, dx_ref,
                     tick.t_wake, tick.late * 1e6, rtt * 1e6, ctrl_us,
                     ticker.busy[-1] * 1e6 if ticker.busy else 0.0, ticker.overruns,
-                    1.0 if m is not None else 0.0, lm.dev_t, lm.u_dev, lm.status, lm.rx_errors,
+                    1.0 if m is not None else 0.0, 0.0, lm.dev_t, lm.u_dev, lm.status, lm.rx_errors,
                 )
             )  # fmt: skip
             if config.progress_s and t >= next_report:

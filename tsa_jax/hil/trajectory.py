@@ -11,9 +11,11 @@ Spec strings (the `--trajectory` argument):
         x0 + O + A sin(2 pi tau / T + P), tau = t - H; by default O = A and
         P = -pi/2, i.e. x0 + A (1 - cos(2 pi tau / T)): it starts at rest at x0
         and rises to x0 + 2A.
-    trapezoid:amp=A,period=T[,ramp=R][,hold=H]
+    trapezoid:amp=A,period=T[,ramp=R][,blend=B][,hold=H]
         each period: rise from x0 to x0 + A in R, dwell, fall back in R, dwell
-        (R defaults to T/4, so each dwell is T/4 as well).
+        (R defaults to T/4, so each dwell is T/4 as well); the speed changes
+        along raised cosines of B seconds at the corners (default R/4; 0 gives
+        sharp corners), so the acceleration stays finite.
     csv:PATH[,relative=1][,hold=H]
         columns t_s and x_ref_m (optional dx_ref_m_s, ddx_ref_m_s2, else finite
         differences), interpolated linearly and held at the ends; absolute
@@ -80,25 +82,45 @@ class Sine(Trajectory):
 
 
 class Trapezoid(Trajectory):
-    def __init__(self, amp: float, period: float, ramp: float | None = None, hold=1.0):
+    def __init__(self, amp: float, period: float, ramp: float | None = None, blend=None, hold=1.0):
         if period <= 0:
             raise TrajectoryError("trapezoid: period must be positive")
         self.amp, self.period, self.hold = float(amp), float(period), float(hold)
         self.ramp = period / 4 if ramp is None else float(ramp)
         if not 0 < self.ramp <= period / 2:
             raise TrajectoryError("trapezoid: ramp must be in (0, period/2]")
+        self.blend = self.ramp / 4 if blend is None else float(blend)
+        if not 0 <= self.blend <= self.ramp / 2:
+            raise TrajectoryError("trapezoid: blend must be in [0, ramp/2]")
+        R, b, D = self.ramp, self.blend, period / 2 - self.ramp
+        v = self.amp / (R - b)
+        # (duration, v_start, v_end): raised-cosine changes of speed at the corners
+        segs = [
+            (b, 0, v),
+            (R - 2 * b, v, v),
+            (b, v, 0),
+            (D, 0, 0),
+            (b, 0, -v),
+            (R - 2 * b, -v, -v),
+            (b, -v, 0),
+            (D, 0, 0),
+        ]
+        self._segs, x, t = [], 0.0, 0.0
+        for d, a, c in segs:
+            if d > 0:
+                self._segs.append((t, d, a, c, x))
+                x += (a + c) * d / 2
+                t += d
 
     def _at(self, tau):
-        T, R, A = self.period, self.ramp, self.amp
-        dwell = T / 2 - R
-        s = tau % T
-        if s < R:
-            return self.x0 + A * s / R, A / R, 0.0
-        if s < R + dwell:
-            return self.x0 + A, 0.0, 0.0
-        if s < 2 * R + dwell:
-            return self.x0 + A * (1 - (s - R - dwell) / R), -A / R, 0.0
-        return self.x0, 0.0, 0.0
+        s = tau % self.period
+        t0, d, a, c, x0 = next(seg for seg in reversed(self._segs) if s >= seg[0])
+        u = min(s - t0, d)
+        ph = math.pi * u / d
+        x = x0 + a * u + (c - a) * (u - d / math.pi * math.sin(ph)) / 2
+        dx = a + (c - a) * (1 - math.cos(ph)) / 2
+        ddx = (c - a) * math.pi / (2 * d) * math.sin(ph)
+        return self.x0 + x, dx, ddx
 
 
 class CsvReference(Trajectory):
@@ -154,7 +176,7 @@ class CsvReference(Trajectory):
 
 
 _KINDS = {"sine": (Sine, ("amp", "period"), ("offset", "phase", "hold")),
-          "trapezoid": (Trapezoid, ("amp", "period"), ("ramp", "hold"))}  # fmt: skip
+          "trapezoid": (Trapezoid, ("amp", "period"), ("ramp", "blend", "hold"))}  # fmt: skip
 
 
 def parse_trajectory(spec: str) -> Trajectory:

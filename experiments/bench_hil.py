@@ -1,0 +1,242 @@
+"""Benchmark of the host's real-time loop against the rig emulator (no hardware).
+
+    python experiments/bench_hil.py [--duration 60] [--rates 100 500 1000] [--controller C.json]
+
+For each rate: a fresh `python -m hil.emulator` (1 Mbaud, the example rig at a
+12-revolution pretwist), then `tsa_jax.hil.runtime.run` for `--duration`
+seconds tracking a slow sine, and the loop's timing: jitter (|tick start -
+schedule|: p50, p99, max), period error, missed deadlines (ticks whose work
+overran into the next), skipped ticks, ticks without telemetry, SAMPLE ->
+TELEMETRY round trip, and the controller's step time. The controller is
+`--controller` (through tsa_jax.hil.controllers) or, without one, a PD loop on
+twist defined here (to exercise the loop, not to control well).
+
+Targets on this machine: at 500 Hz, p99 jitter <= 200 us and no missed
+deadline. The machine is a shared 2-vCPU VM: the load and the CPU time stolen
+by the hypervisor during each run are recorded next to the figures. Writes
+experiments/results/bench_hil.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tsa_jax.hil.link import SerialLink  # noqa: E402
+from tsa_jax.hil.logger import RunLog  # noqa: E402
+from tsa_jax.hil.runtime import RunConfig, run, try_realtime  # noqa: E402
+from tsa_jax.hil.safety import HostLimits  # noqa: E402
+from tsa_jax.hil.trajectory import Sine  # noqa: E402
+from tsa_jax.logs import LogMeta, read_log  # noqa: E402
+
+TWO_PI = 2 * math.pi
+TARGET_RATE, TARGET_P99_US = 500, 200.0
+
+
+class BenchPD:
+    """PD on twist towards the twist that the rigid kinematics give for x_ref,
+    with back-EMF feedforward (nominal values). Only here to exercise the loop."""
+
+    kind = "bench-pd"
+
+    def __init__(self, rate_hz, r=8e-4, l0=0.5, K_b=0.0611, kp=3.0, kd=0.05):
+        self.rate_hz, self.r, self.l0, self.K_b, self.kp, self.kd = rate_hz, r, l0, K_b, kp, kd
+        self.limits = {"supply_v": 8.0, "theta_min_rad": 2 * TWO_PI, "theta_max_rad": 38 * TWO_PI,
+                       "f_max_N": 60.0, "i_max_A": 2.0}  # fmt: skip
+
+    def reset(self, meas):
+        self._prev, self._t, self._w = meas["theta"], meas["t"], 0.0
+
+    def step(self, meas, ref):
+        theta, dt = meas["theta"], meas["t"] - self._t
+        if dt > 0:
+            self._w = 0.7 * self._w + 0.3 * (theta - self._prev) / dt
+        self._prev, self._t = theta, meas["t"]
+        q = theta * self.r
+        J = max(theta * self.r * self.r / math.sqrt(max(self.l0**2 - q * q, 1e-6)), 1e-6)
+        w_ref = ref["dx"] / J
+        u = self.K_b * w_ref + self.kp * (ref["x"] - meas["x"]) / J + self.kd * (w_ref - self._w)
+        return max(-8.0, min(8.0, u))
+
+
+def steal_fraction() -> tuple[int, int]:
+    """(steal, total) jiffies over all CPUs since boot (/proc/stat)."""
+    with open("/proc/stat") as fh:
+        fields = [int(v) for v in fh.readline().split()[1:]]
+    return fields[7], sum(fields[:8])
+
+
+def start_emulator(baud: int):
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hil.emulator",
+            "--pretwist-rev",
+            "12",
+            "--baud",
+            str(baud),
+            "--duration",
+            "900",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    port = proc.stdout.readline().strip()
+    if not port.startswith("/dev/"):
+        raise RuntimeError(f"the emulator did not start: {proc.stderr.read()}")
+    return proc, port
+
+
+def bench_one(
+    rate: float, duration: float, baud: int, controller_path, realtime: bool, out_dir: Path
+) -> dict:
+    if controller_path:
+        from tsa_jax.hil.controllers import load_controller
+
+        ctrl = load_controller(controller_path)
+        name = f"{ctrl.kind} ({controller_path})"
+    else:
+        ctrl, name = BenchPD(rate), "bench PD (tsa_jax.hil.controllers not used)"
+    proc, port = start_emulator(baud)
+    log_path = out_dir / f"bench_hil_{int(rate)}hz_{baud}.csv"
+    try:
+        limits = HostLimits.from_controller(
+            ctrl.limits, max_missing=10**9
+        )  # count misses, never stop on them
+        config = RunConfig(rate_hz=rate, duration_s=duration, progress_s=0.0, realtime=realtime)
+        s0, load0, t0 = steal_fraction(), os.getloadavg(), time.time()
+        result = run(
+            SerialLink(port, baud),
+            ctrl,
+            Sine(0.003, 6.0),
+            limits,
+            config,
+            lambda info: RunLog(
+                log_path,
+                LogMeta(
+                    sample_rate_hz=rate, sensors=info.sensors(), notes="bench_hil: emulated rig (no hardware)"
+                ),
+            ),  # fmt: skip
+        )
+        s1, load1 = steal_fraction(), os.getloadavg()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    log = read_log(log_path)
+    ok = log.extra["tlm_ok"] == 1
+    rtt = log.extra["rtt_us"][ok]
+    ctrl_us = log.extra["ctrl_us"][ok]
+    tm = result.timing
+    row = {
+        "rate_hz": rate,
+        "baud": baud,
+        "duration_s": duration,
+        "ended": result.reason,
+        "message": result.message,
+        "ticks": tm.get("ticks"),
+        "missed_deadlines": tm.get("overruns"),
+        "skipped_ticks": tm.get("skipped"),
+        "ticks_without_telemetry": int((~ok).sum()),
+        "jitter_us": {k: tm.get(f"jitter_{k}_us") for k in ("p50", "p99", "max")},
+        "period_error_us": {k: tm.get(f"period_err_{k}_us") for k in ("p50", "p99", "max")},
+        "rtt_us": {"p50": float(np.percentile(rtt, 50)), "p99": float(np.percentile(rtt, 99))}
+        if rtt.size
+        else {},
+        "controller": name,
+        "controller_step_us": {
+            "p50": float(np.percentile(ctrl_us, 50)),
+            "p99": float(np.percentile(ctrl_us, 99)),
+        }
+        if ctrl_us.size
+        else {},
+        "tracking": result.tracking,
+        "machine": {
+            "loadavg_before": load0,
+            "loadavg_after": load1,
+            "steal_fraction": (s1[0] - s0[0]) / max(1, s1[1] - s0[1]),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(t0)),
+        },
+    }
+    return row
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--duration", type=float, default=60.0, help="seconds per rate (default 60)")
+    p.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0, 1000.0])
+    p.add_argument("--baud", type=int, default=1_000_000, help="emulated UART rate (default 1e6)")
+    p.add_argument("--extra-1khz-baud", type=int, default=2_000_000,
+                   help="also run 1 kHz at this baud (ATmega328P maximum 2e6; 0: no)")  # fmt: skip
+    p.add_argument("--controller", help="controller.json to time (needs tsa_jax.hil.controllers)")
+    p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO for the host loop")
+    p.add_argument("-o", "--output", type=Path, default=ROOT / "experiments" / "results" / "bench_hil.json")
+    args = p.parse_args(argv)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    runs_dir = args.output.parent / "bench_hil_logs"
+    runs_dir.mkdir(exist_ok=True)
+    rt = try_realtime() if args.realtime else "not requested"
+    plan = [(r, args.baud) for r in args.rates]
+    if args.extra_1khz_baud and 1000.0 in args.rates:
+        plan.append((1000.0, args.extra_1khz_baud))
+    rows = []
+    for rate, baud in plan:
+        print(f"bench_hil: {rate:g} Hz at {baud} baud for {args.duration:g} s ...", flush=True)
+        rows.append(bench_one(rate, args.duration, baud, args.controller, args.realtime, runs_dir))
+    target = next((r for r in rows if r["rate_hz"] == TARGET_RATE and r["baud"] == args.baud), None)
+    met = None
+    if target is not None and target["jitter_us"]["p99"] is not None:
+        met = target["jitter_us"]["p99"] <= TARGET_P99_US and target["missed_deadlines"] == 0
+    doc = {
+        "what": "host loop timing against the rig emulator (python -m hil.emulator): "
+        "an emulated rig, no hardware",
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+        "realtime": rt,
+        "target": {
+            "rate_hz": TARGET_RATE,
+            "jitter_p99_us_max": TARGET_P99_US,
+            "missed_deadlines": 0,
+            "met": met,
+        },
+        "runs": rows,
+    }
+    args.output.write_text(json.dumps(doc, indent=2) + "\n")
+    print(
+        "\nrate    baud     jitter p50/p99/max [us]   missed  skipped  no-tlm  rtt p50/p99 [us]"
+        "  ctrl p50 [us]  steal"
+    )
+    for r in rows:
+        j, rt_ = r["jitter_us"], r["rtt_us"]
+        print(
+            f"{r['rate_hz']:5.0f}  {r['baud']:8d}   {j['p50']:6.1f} / {j['p99']:7.1f} / {j['max']:8.1f}"
+            f"   {r['missed_deadlines']:6d}  {r['skipped_ticks']:7d}  {r['ticks_without_telemetry']:6d}"
+            f"   {rt_.get('p50', float('nan')):6.0f} / {rt_.get('p99', float('nan')):6.0f}"
+            f"    {r['controller_step_us'].get('p50', float('nan')):7.1f}"
+            f"   {100 * r['machine']['steal_fraction']:4.1f} %"
+        )
+    verdict = {True: "met", False: "NOT met", None: "not measured"}[met]
+    print(f"\ntarget at {TARGET_RATE} Hz (p99 jitter <= {TARGET_P99_US:g} us, no missed deadline): {verdict}")
+    print(f"(emulated rig, no hardware; wrote {args.output})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
