@@ -32,5 +32,9 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
+# The rig firmware (hil/firmware) with avr-gcc; needs gcc-avr avr-libc arduino-core-avr.
+firmware:
+	$(MAKE) -C hil/firmware
+
 clean:
-	rm -rf $(VENV) demo_out .pytest_cache
+	rm -rf $(VENV) demo_out .pytest_cache hil/firmware/build hil/simavr/build

@@ -3,6 +3,7 @@ its UART on a pty, driven by the host's protocol code. Skipped when the AVR
 toolchain or simavr is not installed (Debian: gcc-avr avr-libc arduino-core-avr
 simavr libsimavr-dev)."""
 
+import fcntl
 import math
 import shutil
 import struct
@@ -37,9 +38,13 @@ pytestmark = pytest.mark.skipif(bool(missing), reason=f"AVR toolchain absent: no
 
 @pytest.fixture(scope="module")
 def built():
-    for d in ("hil/firmware", "hil/simavr"):
-        p = subprocess.run(["make", "-s", "-C", str(ROOT / d)], capture_output=True, text=True, timeout=600)
-        assert p.returncode == 0, p.stderr
+    # pytest-xdist may run this module's tests in two workers: build under a lock.
+    lock = ROOT / "hil" / "firmware" / ".build.lock"
+    with open(lock, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        for d in ("hil/firmware", "hil/simavr"):
+            p = subprocess.run(["make", "-s", "-C", str(ROOT / d)], capture_output=True, text=True, timeout=600)
+            assert p.returncode == 0, p.stderr
     return ELF, SIM
 
 
