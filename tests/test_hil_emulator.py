@@ -270,3 +270,22 @@ def test_emulator_bad_input_is_one_line_exit_2(argv, needle):
     )
     assert p.returncode == 2
     assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("extra", [{}, {"kappa": 3000.0, "rho": 0.004}])
+def test_numpy_equilibrium_length_matches_the_jax_plant(extra):
+    """tsa_jax.numpy_plant.NumpyTSA.equilibrium_length (added for the emulator)
+    against TSAPlant.equilibrium_length."""
+    import jax.numpy as jnp
+
+    import tsa_jax as T
+
+    rig = T.Rig.make(n=2, l0=0.5, m=0.5, k_ext=300.0, x_ext=-0.03, dtype=jnp.float64)
+    params = T.Params.nominal(jnp.float64, **extra)
+    theta, F = 40.0, 14.2
+    want = float(T.TSAPlant(rig).equilibrium_length(jnp.float64(theta), F, params))
+    got = float(NumpyTSA(extra, n=2.0, l0=0.5, m=0.5, k_ext=300.0, x_ext=-0.03).equilibrium_length(theta, F))
+    assert got == pytest.approx(want, rel=1e-12)
+    # and it is the equilibrium: the string pulls F there
+    plant = NumpyTSA({**extra, "p0": got}, n=2.0, l0=0.5)
+    assert float(plant.force(theta, 0.0, 0.0, 0.0)) == pytest.approx(F, rel=1e-6)
