@@ -1,6 +1,6 @@
 """Benchmark of the host's real-time loop against the rig emulator (no hardware).
 
-    python experiments/bench_hil.py [--duration 60] [--rates 100 500 1000] [--controller C.json]
+    python experiments/bench_hil.py [--duration 60] [--rates 100 500 1000] [--controller C.json] [--realtime]
 
 For each rate: a fresh `python -m hil.emulator` (1 Mbaud, the example rig at a
 12-revolution pretwist), then `tsa_jax.hil.runtime.run` for `--duration`
@@ -13,8 +13,10 @@ twist defined here (to exercise the loop, not to control well).
 
 Targets on this machine: at 500 Hz, p99 jitter <= 200 us and no missed
 deadline. The machine is a shared 2-vCPU VM: the load and the CPU time stolen
-by the hypervisor during each run are recorded next to the figures. Writes
-experiments/results/bench_hil.json.
+by the hypervisor during each run are recorded next to the figures. With
+--realtime the host loop (SCHED_FIFO 50) and the emulator (40) run at real-time
+priority, as a rig's host would and as a device on its own CPU does. Writes
+experiments/results/bench_hil.json (bench_hil_realtime.json with --realtime).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -78,19 +81,20 @@ def steal_fraction() -> tuple[int, int]:
     return fields[7], sum(fields[:8])
 
 
-def start_emulator(baud: int):
+def start_emulator(baud: int, realtime: bool):
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil.emulator",
+        "--pretwist-rev",
+        "12",
+        "--baud",
+        str(baud),
+        "--duration",
+        "900",
+    ]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "hil.emulator",
-            "--pretwist-rev",
-            "12",
-            "--baud",
-            str(baud),
-            "--duration",
-            "900",
-        ],
+        cmd + (["--realtime"] if realtime else []),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -112,7 +116,7 @@ def bench_one(
         name = f"{ctrl.kind} ({controller_path})"
     else:
         ctrl, name = BenchPD(rate), "bench PD (tsa_jax.hil.controllers not used)"
-    proc, port = start_emulator(baud)
+    proc, port = start_emulator(baud, realtime)
     log_path = out_dir / f"bench_hil_{int(rate)}hz_{baud}.csv"
     try:
         limits = HostLimits.from_controller(
@@ -183,12 +187,26 @@ def main(argv=None) -> int:
     p.add_argument("--extra-1khz-baud", type=int, default=2_000_000,
                    help="also run 1 kHz at this baud (ATmega328P maximum 2e6; 0: no)")  # fmt: skip
     p.add_argument("--controller", help="controller.json to time (needs tsa_jax.hil.controllers)")
-    p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO for the host loop")
-    p.add_argument("-o", "--output", type=Path, default=ROOT / "experiments" / "results" / "bench_hil.json")
+    p.add_argument(
+        "--realtime", action="store_true", help="ask for SCHED_FIFO for the host loop and the emulator"
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="JSON to write (default experiments/results/bench_hil.json; bench_hil_realtime.json with "
+        "--realtime)",
+    )
+    p.add_argument(
+        "--keep-logs", type=Path, help="keep the runs' logs in this folder (default: a temporary one)"
+    )
     args = p.parse_args(argv)
+    if args.output is None:
+        name = "bench_hil_realtime.json" if args.realtime else "bench_hil.json"
+        args.output = ROOT / "experiments" / "results" / name
     args.output.parent.mkdir(parents=True, exist_ok=True)
-    runs_dir = args.output.parent / "bench_hil_logs"
-    runs_dir.mkdir(exist_ok=True)
+    runs_dir = args.keep_logs or Path(tempfile.mkdtemp(prefix="bench_hil_"))
+    runs_dir.mkdir(parents=True, exist_ok=True)
     rt = try_realtime() if args.realtime else "not requested"
     plan = [(r, args.baud) for r in args.rates]
     if args.extra_1khz_baud and 1000.0 in args.rates:

@@ -98,6 +98,11 @@ def parser() -> Parser:
     o.add_argument("--events", type=Path, help="write device events (commands, faults...) as JSON lines")
     o.add_argument("--duration", type=float, help="exit after this many seconds")
     o.add_argument("--verbose", action="store_true", help="report every device event on stderr")
+    o.add_argument(
+        "--realtime",
+        action="store_true",
+        help="ask for SCHED_FIFO priority (a real device has a CPU of its own)",
+    )
     return p
 
 
@@ -164,6 +169,11 @@ def main(argv=None) -> int:
     except OSError as e:
         print(f"hil.emulator: cannot write {args.events}: {e.strerror}", file=sys.stderr)
         return 2
+    if args.realtime:
+        from tsa_jax.hil.runtime import try_realtime
+
+        # below the host's 50: on a shared CPU the host's loop comes first
+        print(f"hil.emulator: realtime: {try_realtime(40)}", file=sys.stderr, flush=True)
     port = PtyPort(args.baud, faults, np.random.default_rng(args.seed + 1))
     emu = Emulator(model, Device(spec), port, events=events, verbose=args.verbose)
     for sig in (signal.SIGINT, signal.SIGTERM):

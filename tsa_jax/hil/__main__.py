@@ -77,7 +77,9 @@ def parser() -> Parser:
     )
     t.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO priority and locked memory")
     t.add_argument(
-        "--home-twist-rev", type=float, help="declare the present twist (revolutions) before arming"
+        "--home-twist-rev",
+        type=float,
+        help="declare the present twist (revolutions; the linear encoder reads 0 there) before arming",
     )
     r.add_argument("--summary", type=Path, help="write the run's result (timing, tracking) as JSON")
     r.add_argument("--quiet", action="store_true", help="no progress lines")

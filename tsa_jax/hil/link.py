@@ -33,7 +33,9 @@ class SerialLink:
         except (serial.SerialException, OSError, ValueError) as e:
             raise LinkError(f"cannot open {port}: {_reason(e)}") from None
         self.port = port
+        self._write_timeout_s = write_timeout_s
         self._fd = self._ser.fileno()
+        os.set_blocking(self._fd, False)
         self._ser.reset_input_buffer()  # what an earlier session left behind
         self.decoder = P.Decoder()
         self._frames: collections.deque[P.Frame] = collections.deque()
@@ -43,17 +45,28 @@ class SerialLink:
         self.bytes_out = 0
 
     def _write(self, data: bytes) -> None:
-        import serial
-
-        try:
-            n = self._ser.write(data)
-        except serial.SerialTimeoutException:
-            raise LinkError(f"{self.port}: write timed out (device not reading)") from None
-        except (serial.SerialException, OSError) as e:
-            raise LinkError(f"{self.port}: {_failure('write', e)}") from None
-        if n != len(data):
-            raise LinkError(f"{self.port}: short write ({n} of {len(data)} bytes)")
-        self.bytes_out += n
+        # Straight to the (non-blocking) descriptor: pyserial's write adds a
+        # select per call, tens of microseconds of a 1 ms period.
+        view = memoryview(data)
+        deadline = None
+        while view:
+            try:
+                n = os.write(self._fd, view)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError as e:
+                raise LinkError(f"{self.port}: {_failure('write', e)}") from None
+            view = view[n:]
+            if view:  # the driver's buffer is full: wait for room, not forever
+                now = time.monotonic()
+                deadline = deadline or now + self._write_timeout_s
+                if now >= deadline:
+                    raise LinkError(f"{self.port}: write timed out (device not reading)")
+                try:
+                    select.select([], [self._fd], [], deadline - now)
+                except (OSError, ValueError) as e:
+                    raise LinkError(f"{self.port}: {_failure('write', e)}") from None
+        self.bytes_out += len(data)
 
     def send(self, msg: P.Message) -> int:
         """Encode and write `msg`; returns the seq it was sent with."""

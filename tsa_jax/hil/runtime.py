@@ -31,6 +31,7 @@ from .safety import DEVICE_MARGIN, HostLimits, MissingTelemetry, SafetyMonitor, 
 from .session import DeviceInfo, DeviceSession
 
 _TWO_PI = 2.0 * math.pi
+RESERVE_S = 3e-4  # of each period, kept for the controller, the command and the log row
 
 
 class Interrupted(RuntimeError):
@@ -158,10 +159,15 @@ def run(
             raise SafetyStop(f"force {m0.f:.2f} N is above the limit {limits.f_max:.2f} N; not arming")
         supply = min(limits.supply_v, info.supply_v)
         trajectory.start(m0.x)
-        controller.reset(meas_dict(0.0, m0))
+        try:
+            controller.reset(meas_dict(0.0, m0))
+        except Exception as e:  # nothing is armed yet, but say what failed in one line
+            raise SafetyStop(f"the controller failed to reset: {type(e).__name__}: {e}") from None
         last_meas = m0
         next_report = config.progress_s
         report(f"arming {info.firmware_id}: {config.rate_hz:g} Hz for {config.duration_s:g} s")
+        if stop:
+            raise Interrupted(f"interrupted by signal {stop.signal} before arming")
         gc.collect()
         gc.disable()  # no collector pauses inside the loop (its garbage is acyclic)
         session.arm()
@@ -188,7 +194,8 @@ def run(
             t = tick.k * period
             t_send = time.perf_counter()
             seq = session.send_sample()
-            budget = min(tlm_timeout, ticker.deadline() - ticker.now() - 0.1 * period)
+            # leave time for the controller, the command and the log row
+            budget = min(tlm_timeout, ticker.deadline() - ticker.now() - RESERVE_S)
             m = session.await_telemetry(seq, max(budget, 0.0))
             rtt = time.perf_counter() - t_send
             monitor.telemetry(m is not None, t, period)
