@@ -169,7 +169,8 @@ def test_sine_run_tracks_and_logs(emulator, controller, tmp_path):
     assert ok.mean() > 0.8
     # the device applied what the host commanded, in order, on the PWM's 15 mV grid
     commands = emu.events("command")
-    sent = [0] + [int(round(u * 1000)) for u in data.u] + [0, 0]  # the feed after ARM, the safe stop
+    ran = data.extra["skipped"] == 0  # a skipped tick sent nothing
+    sent = [0] + [int(round(u * 1000)) for u in data.u[ran]] + [0, 0]  # + the feed after ARM, the safe stop
     assert len(commands) >= 0.9 * len(sent)
     assert is_subsequence([c["u_mV"] for c in commands], sent)
     assert max(abs(c["applied_mV"] - c["u_mV"]) for c in commands) <= 12000 / 799 / 2 + 1
@@ -194,7 +195,8 @@ def test_corrupted_bytes_resync_and_no_wrong_command(emulator, controller, tmp_p
     assert res["device"]["frames_dropped_by_host"] > 0, "the host saw no corrupted frame"
     assert (data.extra["tlm_ok"] == 0).any()
     # Every command the device applied is one the host sent, in order.
-    sent = [0] + [int(round(u * 1000)) for u in data.u] + [0, 0]  # the feed after ARM, the safe stop
+    ran = data.extra["skipped"] == 0
+    sent = [0] + [int(round(u * 1000)) for u in data.u[ran]] + [0, 0]  # + the feed after ARM, the safe stop
     applied = [e["u_mV"] for e in emu.events("command")]
     assert len(applied) > 0.8 * len(sent)
     assert is_subsequence(applied, sent)
@@ -341,3 +343,13 @@ def test_emulator_prints_only_the_path_first(tmp_path):
     finally:
         proc.terminate()
         proc.wait(5)
+
+
+def test_info_command_reports_the_device(emulator):
+    emu = emulator()
+    p = subprocess.run([sys.executable, "-m", "tsa_jax.hil", "info", "--port", emu.port], capture_output=True,
+                       text=True, timeout=60, cwd=ROOT)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout)
+    assert info["firmware_id"] == "tsa-rig-emulator/1" and info["counts_per_rev"] == 1216
+    assert info["version"] == P.VERSION and info["watchdog_ms"] == 50
