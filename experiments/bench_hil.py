@@ -7,7 +7,9 @@ For each rate: a fresh `python -m hil.emulator` (1 Mbaud, the example rig at a
 seconds tracking a slow sine, and the loop's timing: jitter (|tick start -
 schedule|: p50, p99, max), period error, missed deadlines (ticks whose work
 overran into the next), skipped ticks, ticks without telemetry, SAMPLE ->
-TELEMETRY round trip, and the controller's step time. The controller is
+TELEMETRY round trip, the controller's step time, and the gaps between the
+commands the device received (how often a 50 ms watchdog would have tripped:
+the emulator runs with a 1 s one here, so that a trip does not cut the run). The controller is
 `--controller` (through tsa_jax.hil.controllers) or, without one, a PD loop on
 twist defined here (to exercise the loop, not to control well).
 
@@ -81,18 +83,11 @@ def steal_fraction() -> tuple[int, int]:
     return fields[7], sum(fields[:8])
 
 
-def start_emulator(baud: int, realtime: bool):
-    cmd = [
-        sys.executable,
-        "-m",
-        "hil.emulator",
-        "--pretwist-rev",
-        "12",
-        "--baud",
-        str(baud),
-        "--duration",
-        "900",
-    ]
+def start_emulator(baud: int, realtime: bool, events: Path):
+    # A 1 s watchdog: a trip would end the run early; the gaps between commands
+    # that a 50 ms watchdog would not have tolerated are counted instead.
+    cmd = [sys.executable, "-m", "hil.emulator", "--pretwist-rev", "12", "--baud", str(baud),
+           "--duration", "900", "--watchdog-ms", "1000", "--events", str(events)]  # fmt: skip
     proc = subprocess.Popen(
         cmd + (["--realtime"] if realtime else []),
         stdout=subprocess.PIPE,
@@ -116,8 +111,9 @@ def bench_one(
         name = f"{ctrl.kind} ({controller_path})"
     else:
         ctrl, name = BenchPD(rate), "bench PD (tsa_jax.hil.controllers not used)"
-    proc, port = start_emulator(baud, realtime)
     log_path = out_dir / f"bench_hil_{int(rate)}hz_{baud}.csv"
+    events = log_path.with_suffix(".events.jsonl")
+    proc, port = start_emulator(baud, realtime, events)
     try:
         limits = HostLimits.from_controller(
             ctrl.limits, max_missing=10**9
@@ -141,6 +137,10 @@ def bench_one(
     finally:
         proc.terminate()
         proc.wait(10)
+    cmd_t = np.array(
+        [e["t"] for e in map(json.loads, events.read_text().splitlines()) if e["event"] == "command"]
+    )
+    gaps = np.diff(cmd_t) * 1e3 if cmd_t.size > 1 else np.zeros(1)
     log = read_log(log_path)
     ok = log.extra["tlm_ok"] == 1
     rtt = log.extra["rtt_us"][ok]
@@ -158,6 +158,7 @@ def bench_one(
         "ticks_without_telemetry": int((~ok).sum()),
         "jitter_us": {k: tm.get(f"jitter_{k}_us") for k in ("p50", "p99", "max")},
         "period_error_us": {k: tm.get(f"period_err_{k}_us") for k in ("p50", "p99", "max")},
+        "command_gaps_ms": {"max": float(gaps.max()), "over_50ms": int((gaps > 50).sum())},
         "rtt_us": {"p50": float(np.percentile(rtt, 50)), "p99": float(np.percentile(rtt, 99))}
         if rtt.size
         else {},
@@ -238,16 +239,18 @@ def main(argv=None) -> int:
     }
     args.output.write_text(json.dumps(doc, indent=2) + "\n")
     print(
-        "\nrate    baud     jitter p50/p99/max [us]   missed  skipped  no-tlm  rtt p50/p99 [us]"
-        "  ctrl p50 [us]  steal"
+        "\nrate    baud     ended      jitter p50/p99/max [us]   missed  skipped  no-tlm  rtt p50/p99 [us]"
+        "  ctrl p50 [us]  gaps>50ms  steal"
     )
     for r in rows:
         j, rt_ = r["jitter_us"], r["rtt_us"]
         print(
-            f"{r['rate_hz']:5.0f}  {r['baud']:8d}   {j['p50']:6.1f} / {j['p99']:7.1f} / {j['max']:8.1f}"
+            f"{r['rate_hz']:5.0f}  {r['baud']:8d}  {r['ended']:9s}"
+            f"  {j['p50']:6.1f} / {j['p99']:7.1f} / {j['max']:8.1f}"
             f"   {r['missed_deadlines']:6d}  {r['skipped_ticks']:7d}  {r['ticks_without_telemetry']:6d}"
             f"   {rt_.get('p50', float('nan')):6.0f} / {rt_.get('p99', float('nan')):6.0f}"
             f"    {r['controller_step_us'].get('p50', float('nan')):7.1f}"
+            f"   {r['command_gaps_ms']['over_50ms']:8d}"
             f"   {100 * r['machine']['steal_fraction']:4.1f} %"
         )
     verdict = {True: "met", False: "NOT met", None: "not measured"}[met]
