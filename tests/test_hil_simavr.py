@@ -43,7 +43,8 @@ def built():
     with open(lock, "w") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         for d in ("hil/firmware", "hil/simavr"):
-            p = subprocess.run(["make", "-s", "-C", str(ROOT / d)], capture_output=True, text=True, timeout=600)
+            cmd = ["make", "-s", "-C", str(ROOT / d)]
+            p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
             assert p.returncode == 0, p.stderr
     return ELF, SIM
 
