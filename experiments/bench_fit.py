@@ -60,7 +60,9 @@ def numpy_residuals(problem, rig_cfg):
         z, nu = zfull[: len(free)], zfull[len(free) :].reshape(n_win, len(nuis_idx))
         vals = dict(fixed)
         vals.update({name: float(_to_value(z[k], c)) for k, (name, c) in enumerate(zip(free, coords, strict=True))})
-        vals["p0"] = rest[2] + float(_p_static(np.array([rest[0]]), np.array([rest[1]]), vals["r"], vals["k_s"], n, l0)[0])
+        vals["p0"] = rest[2] + float(
+            _p_static(np.array([rest[0]]), np.array([rest[1]]), vals["r"], vals["k_s"], n, l0)[0]
+        )
         plant = NumpyTSA.from_rig({k: v for k, v in vals.items() if k in NumpyTSA({}).p}, rig_cfg)
         x0 = vals["p0"] - _p_static(feats["theta"], feats["f"], vals["r"], vals["k_s"], n, l0)
         y0 = np.stack([feats["theta"], feats["omega"], feats["i"] - vals["i_off"], x0, feats["v"]], axis=1)
@@ -88,28 +90,56 @@ def main():
     # choice of starting point) and the same final weights
     problem = res.problem
     chosen = res.start["chosen"]
-    z0 = np.array([_to_coord(float(v), c) for v, c in zip(
-        [_start_value(res, n, start) for n in problem.free], problem.coords, strict=True)])
+    z0 = np.array(
+        [
+            _to_coord(float(v), c)
+            for v, c in zip([_start_value(res, n, start) for n in problem.free], problem.coords, strict=True)
+        ]
+    )
     y0 = np.concatenate([z0, np.zeros(problem.u.shape[0] * len(problem.nuis_idx))])
     fn = numpy_residuals(problem, log.meta.rig)
     n = res.windows.scored
-    jax_check = float(np.sum(np.asarray(residuals((jax.numpy.asarray(y0[: len(z0)]),
-                                                   jax.numpy.zeros((problem.u.shape[0], len(problem.nuis_idx)))),
-                                                  problem)) ** 2)) / n
+    jax_check = (
+        float(
+            np.sum(
+                np.asarray(
+                    residuals(
+                        (
+                            jax.numpy.asarray(y0[: len(z0)]),
+                            jax.numpy.zeros((problem.u.shape[0], len(problem.nuis_idx))),
+                        ),
+                        problem,
+                    )
+                )
+                ** 2
+            )
+        )
+        / n
+    )
     np_check = float(np.sum(fn(y0) ** 2)) / n
     print(f"same problem: loss at the start, JAX {jax_check:.6g} vs NumPy {np_check:.6g}")
     t0 = time.perf_counter()
-    ls = least_squares(fn, y0, method="trf", jac="2-point", max_nfev=None if not args.quick else 40,
-                       x_scale=1.0, verbose=1)
+    ls = least_squares(
+        fn, y0, method="trf", jac="2-point", max_nfev=None if not args.quick else 40, x_scale=1.0, verbose=1
+    )
     scipy_wall = time.perf_counter() - t0
     scipy_loss = float(np.sum(ls.fun**2)) / n
     print(f"scipy least_squares: {scipy_wall:.1f} s, loss {scipy_loss:.4f}, {ls.nfev} evaluations ({ls.status})")
     results = {
-        "fit_wall_s": fit_wall, "scipy_wall_s": scipy_wall, "speedup": scipy_wall / fit_wall,
-        "final_loss": res.loss, "scipy_final_loss": scipy_loss, "scipy_nfev": int(ls.nfev),
-        "scipy_status": int(ls.status), "lm_steps": res.steps, "start_chosen": chosen,
-        "fitted": list(res.free), "duration_s": duration, "quick": args.quick,
-        "start_loss_jax": jax_check, "start_loss_numpy": np_check,
+        "fit_wall_s": fit_wall,
+        "scipy_wall_s": scipy_wall,
+        "speedup": scipy_wall / fit_wall,
+        "final_loss": res.loss,
+        "scipy_final_loss": scipy_loss,
+        "scipy_nfev": int(ls.nfev),
+        "scipy_status": int(ls.status),
+        "lm_steps": res.steps,
+        "start_chosen": chosen,
+        "fitted": list(res.free),
+        "duration_s": duration,
+        "quick": args.quick,
+        "start_loss_jax": jax_check,
+        "start_loss_numpy": np_check,
         "rel_errors": {k: res.values[k] / truth[k] - 1 for k in res.free},
         "note": "synthetic rig; weights of the final tsa-jax fit used for both; JAX float64",
     }

@@ -101,9 +101,7 @@ def start_emulator(baud: int, realtime: bool, events: Path):
     return proc, port
 
 
-def bench_one(
-    rate: float, duration: float, baud: int, controller_path, realtime: bool, out_dir: Path
-) -> dict:
+def bench_one(rate: float, duration: float, baud: int, controller_path, realtime: bool, out_dir: Path) -> dict:
     if controller_path:
         from tsa_jax.hil.controllers import load_controller
 
@@ -115,9 +113,7 @@ def bench_one(
     events = log_path.with_suffix(".events.jsonl")
     proc, port = start_emulator(baud, realtime, events)
     try:
-        limits = HostLimits.from_controller(
-            ctrl.limits, max_missing=10**9
-        )  # count misses, never stop on them
+        limits = HostLimits.from_controller(ctrl.limits, max_missing=10**9)  # count misses, never stop on them
         config = RunConfig(rate_hz=rate, duration_s=duration, progress_s=0.0, realtime=realtime)
         s0, load0, t0 = steal_fraction(), os.getloadavg(), time.time()
         result = run(
@@ -128,18 +124,14 @@ def bench_one(
             config,
             lambda info: RunLog(
                 log_path,
-                LogMeta(
-                    sample_rate_hz=rate, sensors=info.sensors(), notes="bench_hil: emulated rig (no hardware)"
-                ),
+                LogMeta(sample_rate_hz=rate, sensors=info.sensors(), notes="bench_hil: emulated rig (no hardware)"),
             ),  # fmt: skip
         )
         s1, load1 = steal_fraction(), os.getloadavg()
     finally:
         proc.terminate()
         proc.wait(10)
-    cmd_t = np.array(
-        [e["t"] for e in map(json.loads, events.read_text().splitlines()) if e["event"] == "command"]
-    )
+    cmd_t = np.array([e["t"] for e in map(json.loads, events.read_text().splitlines()) if e["event"] == "command"])
     gaps = np.diff(cmd_t) * 1e3 if cmd_t.size > 1 else np.zeros(1)
     log = read_log(log_path)
     ok = log.extra["tlm_ok"] == 1
@@ -159,9 +151,7 @@ def bench_one(
         "jitter_us": {k: tm.get(f"jitter_{k}_us") for k in ("p50", "p99", "max")},
         "period_error_us": {k: tm.get(f"period_err_{k}_us") for k in ("p50", "p99", "max")},
         "command_gaps_ms": {"max": float(gaps.max()), "over_50ms": int((gaps > 50).sum())},
-        "rtt_us": {"p50": float(np.percentile(rtt, 50)), "p99": float(np.percentile(rtt, 99))}
-        if rtt.size
-        else {},
+        "rtt_us": {"p50": float(np.percentile(rtt, 50)), "p99": float(np.percentile(rtt, 99))} if rtt.size else {},
         "controller": name,
         "controller_step_us": {
             "p50": float(np.percentile(ctrl_us, 50)),
@@ -188,19 +178,14 @@ def main(argv=None) -> int:
     p.add_argument("--extra-1khz-baud", type=int, default=2_000_000,
                    help="also run 1 kHz at this baud (ATmega328P maximum 2e6; 0: no)")  # fmt: skip
     p.add_argument("--controller", help="controller.json to time (needs tsa_jax.hil.controllers)")
-    p.add_argument(
-        "--realtime", action="store_true", help="ask for SCHED_FIFO for the host loop and the emulator"
-    )
+    p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO for the host loop and the emulator")
     p.add_argument(
         "-o",
         "--output",
         type=Path,
-        help="JSON to write (default experiments/results/bench_hil.json; bench_hil_realtime.json with "
-        "--realtime)",
+        help="JSON to write (default experiments/results/bench_hil.json; bench_hil_realtime.json with --realtime)",
     )
-    p.add_argument(
-        "--keep-logs", type=Path, help="keep the runs' logs in this folder (default: a temporary one)"
-    )
+    p.add_argument("--keep-logs", type=Path, help="keep the runs' logs in this folder (default: a temporary one)")
     args = p.parse_args(argv)
     if args.output is None:
         name = "bench_hil_realtime.json" if args.realtime else "bench_hil.json"
@@ -221,8 +206,7 @@ def main(argv=None) -> int:
     if target is not None and target["jitter_us"]["p99"] is not None:
         met = target["jitter_us"]["p99"] <= TARGET_P99_US and target["missed_deadlines"] == 0
     doc = {
-        "what": "host loop timing against the rig emulator (python -m hil.emulator): "
-        "an emulated rig, no hardware",
+        "what": "host loop timing against the rig emulator (python -m hil.emulator): an emulated rig, no hardware",
         "machine": {
             "platform": platform.platform(),
             "cpus": os.cpu_count(),

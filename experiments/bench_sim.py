@@ -90,9 +90,7 @@ def main():
     plant, params, y0 = setup(jnp.float32)
     # Batches run with the substep loop unrolled (faster for wide batches on CPU),
     # a single trajectory with it rolled (faster alone): see `tsa_jax.simulate`.
-    batched = jax.jit(
-        T.sharded_vmap(lambda u: T.simulate(plant, params, u, y0, DT, SUB, unroll=True).outputs)
-    )
+    batched = jax.jit(T.sharded_vmap(lambda u: T.simulate(plant, params, u, y0, DT, SUB, unroll=True).outputs))
     single = jax.jit(lambda u: T.simulate(plant, params, u[0], y0, DT, SUB).outputs[None])
     rows = []
     for B in (1, 256, 4096):
@@ -107,10 +105,7 @@ def main():
         results[f"jax_wall_s_b{B}"] = wall
         results[f"jax_first_call_s_b{B}"] = compile_s
         rows.append((B, wall, rate))
-        print(
-            f"JAX float32  B={B:5d}: {wall * 1e3:8.1f} ms  {rate:.3g} traj-steps/s  "
-            f"(first call {compile_s:.1f} s)"
-        )
+        print(f"JAX float32  B={B:5d}: {wall * 1e3:8.1f} ms  {rate:.3g} traj-steps/s  (first call {compile_s:.1f} s)")
 
     # --- NumPy, float64, the same integrator vectorised over the batch ---------
     np_plant = NumpyTSA(params.to_dict(), n=2.0, l0=0.5, m=0.5, k_ext=300.0, x_ext=-0.03)
@@ -192,10 +187,7 @@ def main():
     grad_compile = time.perf_counter() - t0
     grad_s = best_time(lambda: grad(params), repeats + 2)
     results.update(grad_12s_s=grad_s, grad_12s_first_call_s=grad_compile)
-    print(
-        f"gradient of a 12 s loss (20 parameters, float32): {grad_s * 1e3:.1f} ms "
-        f"(first call {grad_compile:.1f} s)"
-    )
+    print(f"gradient of a 12 s loss (20 parameters, float32): {grad_s * 1e3:.1f} ms (first call {grad_compile:.1f} s)")
 
     targets = {
         "steps_per_s_b4096 >= 1e8": results["steps_per_s_b4096"] >= 1e8,

@@ -140,33 +140,23 @@ def tool(argv: list[str], timeout: float) -> tuple[int, str]:
     t0 = time.time()
     p = subprocess.run([sys.executable, *argv], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
     tail = (p.stderr.strip().splitlines() or [""])[-1]
-    print(
-        f"  $ python {' '.join(argv)}  -> exit {p.returncode} in {time.time() - t0:.0f} s {tail}", flush=True
-    )
+    print(f"  $ python {' '.join(argv)}  -> exit {p.returncode} in {time.time() - t0:.0f} s {tail}", flush=True)
     return p.returncode, tail
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--effect", default="deadzone:u_dz=0.6", help="the concealed effect (NAME[:k=v,...])")
-    ap.add_argument(
-        "--collect-s", type=float, default=60.0, help="data-collection session length (default 60)"
-    )
+    ap.add_argument("--collect-s", type=float, default=60.0, help="data-collection session length (default 60)")
     ap.add_argument("--track-s", type=float, default=24.0, help="each tracking run (default 24: two periods)")
     ap.add_argument("--amplitude-mm", type=float, default=5.0,
                     help="tracking sine amplitude A (x0 + A (1 - cos), default 5 mm)")  # fmt: skip
     ap.add_argument("--period", type=float, default=12.0, help="tracking sine period (default 12 s)")
     ap.add_argument("--kind", default="arc", help="controller kind for tune (default arc)")
-    ap.add_argument(
-        "--tune-extra", default="", help="more arguments for tune, e.g. '--candidates 64 --plants 2'"
-    )
+    ap.add_argument("--tune-extra", default="", help="more arguments for tune, e.g. '--candidates 64 --plants 2'")
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument(
-        "--tool-timeout", type=float, default=1800.0, help="seconds allowed per fit/diagnose/tune"
-    )
-    ap.add_argument(
-        "-o", "--output", type=Path, default=ROOT / "experiments" / "results" / "closed_loop.json"
-    )
+    ap.add_argument("--tool-timeout", type=float, default=1800.0, help="seconds allowed per fit/diagnose/tune")
+    ap.add_argument("-o", "--output", type=Path, default=ROOT / "experiments" / "results" / "closed_loop.json")
     args = ap.parse_args(argv)
     name, values = effect_arg(args.effect)
     work = args.output.with_suffix("")
@@ -185,15 +175,11 @@ def main(argv=None) -> int:
     plant = NumpyTSA.from_rig({}, rig)
     F0 = rig.load_mass_kg * rig.g_m_per_s2 + rig.spring_k_n_per_m * (0.0 - rig.spring_free_x_m)
     p0 = float(plant.equilibrium_length(PRETWIST_REV * TWO_PI, F0))
-    nominal = to_document(
-        {**NOMINAL, "p0": p0}, [], rig=rig.to_dict(), notes="datasheet values, before identification"
-    )
+    nominal = to_document({**NOMINAL, "p0": p0}, [], rig=rig.to_dict(), notes="datasheet values, before identification")
     (work / "nominal.json").write_text(json.dumps(nominal, indent=2) + "\n")
 
     # 2. Data collection through the host.
-    print(
-        f"closed_loop: emulated rig with a concealed effect; collecting {args.collect_s:g} s ...", flush=True
-    )
+    print(f"closed_loop: emulated rig with a concealed effect; collecting {args.collect_s:g} s ...", flush=True)
     ref = multisine_reference(work / "collect_ref.csv", args.collect_s, args.seed, stroke=0.012)
     emu = Emulator([args.effect], args.seed, work / "collect_events.jsonl")
     try:
@@ -219,9 +205,7 @@ def main(argv=None) -> int:
     # 3. Identification.
     params_path, report_path = work / "params.json", work / "report.json"
     if have("identification.__main__"):
-        code, tail = tool(
-            ["-m", "identification", "fit", str(collect_log), "-o", str(params_path)], args.tool_timeout
-        )
+        code, tail = tool(["-m", "identification", "fit", str(collect_log), "-o", str(params_path)], args.tool_timeout)
         steps["fit"] = {"status": "ran" if code == 0 else "failed", "exit_status": code, "last_line": tail}
         if code == 0:
             fitted = json.loads(params_path.read_text())
@@ -273,14 +257,10 @@ def main(argv=None) -> int:
                 controllers[label] = out_path
     else:
         for label in ("before", "after"):
-            steps[f"tune_{label}"] = {
-                "status": "not run: python -m tsa_jax.tune is not installed in this checkout"
-            }
+            steps[f"tune_{label}"] = {"status": "not run: python -m tsa_jax.tune is not installed in this checkout"}
 
     # 5. Tracking through the host, each controller on a fresh emulator of the same rig.
-    traj = (
-        f"sine:amp={args.amplitude_mm / 1000:g},period={args.period:g},hold=1"  # as tune's: 2 A peak to peak
-    )
+    traj = f"sine:amp={args.amplitude_mm / 1000:g},period={args.period:g},hold=1"  # as tune's: 2 A peak to peak
     tracking = {}
     for label in ("before", "after"):
         if label not in controllers:

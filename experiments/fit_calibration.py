@@ -41,8 +41,9 @@ def main(argv=None):
     t0 = time.perf_counter()
     truth = None
     for k in range(args.seeds):
-        log, doc = generate(SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024,
-                                        noise_seed=1000 + k))
+        log, doc = generate(
+            SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024, noise_seed=1000 + k)
+        )
         truth = doc["truth"]["values"]
         rng = np.random.default_rng(5)
         start = {n: truth[n] * (1 + 0.3 * rng.choice([-1.0, 1.0])) for n in I.BASELINE_FREE}
@@ -56,8 +57,12 @@ def main(argv=None):
         vals = np.array([r[n][0] for r in rows])
         ses = [r[n][1] for r in rows]
         rel = vals / truth[n] - 1
-        entry = {"truth": truth[n], "bias_rel": float(rel.mean()),
-                 "bias_rel_se": float(rel.std(ddof=1) / np.sqrt(len(rel))), "spread_rel": float(rel.std(ddof=1))}
+        entry = {
+            "truth": truth[n],
+            "bias_rel": float(rel.mean()),
+            "bias_rel_se": float(rel.std(ddof=1) / np.sqrt(len(rel))),
+            "spread_rel": float(rel.std(ddof=1)),
+        }
         if all(s is not None for s in ses):
             ses = np.array(ses)
             entry["coverage_2se"] = float(np.mean(np.abs(vals - truth[n]) <= 2 * ses))
@@ -71,11 +76,19 @@ def main(argv=None):
     for n, e in summary.items():
         cov = "-" if e["coverage_2se"] is None else f"{100 * e['coverage_2se']:.0f} %"
         se = e.get("mean_rel_stderr")
-        print(f"{n:6s} {cov:>9s} {100 * e['bias_rel']:8.3f} {100 * e['bias_rel_se']:6.3f} "
-              f"{100 * e['spread_rel']:9.3f} {('%.3f' % (100 * se)) if se else 'n/a':>9s}")
-    result = {"seeds": args.seeds, "duration_s": args.duration, "rig": RIG.to_dict(), "values": VALUES,
-              "wall_s": time.perf_counter() - t0, "parameters": summary,
-              "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; start 30 % off"}
+        print(
+            f"{n:6s} {cov:>9s} {100 * e['bias_rel']:8.3f} {100 * e['bias_rel_se']:6.3f} "
+            f"{100 * e['spread_rel']:9.3f} {('%.3f' % (100 * se)) if se else 'n/a':>9s}"
+        )
+    result = {
+        "seeds": args.seeds,
+        "duration_s": args.duration,
+        "rig": RIG.to_dict(),
+        "values": VALUES,
+        "wall_s": time.perf_counter() - t0,
+        "parameters": summary,
+        "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; start 30 % off",
+    }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.output}")

@@ -28,9 +28,7 @@ def _configure_jax() -> None:
 
 
 def parser() -> Parser:
-    p = Parser(
-        prog="python -m identification", description="Identify TSA rig parameters from tsa-log/1 logs."
-    )
+    p = Parser(prog="python -m identification", description="Identify TSA rig parameters from tsa-log/1 logs.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     f = sub.add_parser(

@@ -66,6 +66,8 @@ class Problem(eqx.Module):
     features: dict  # name -> (W,)
     fixed: dict  # name -> value, for every parameter the model knows
     mask: Array  # (F,) 1 where a free parameter is active, 0 where held at `fixed`
+    prior: Array  # (F,) ridge weights: residuals prior * z are appended (0: none)
+    nu_fixed: Array  # (W, N) nuisances used when the solver's variable carries none
     dt: Array
     free: tuple[str, ...] = eqx.field(static=True)
     coords: tuple[tuple[str, float, float, float], ...] = eqx.field(static=True)  # transform, scale, lo, hi
@@ -121,12 +123,17 @@ def simulate_windows(problem: Problem, z, nu):
 
 
 def residuals(y, problem: Problem):
+    """Normalised residuals (data, then ridge) at `y = (z, nu)`; `nu` None uses
+    `problem.nu_fixed` (nuisances held, e.g. when screening candidates)."""
     z, nu = y
+    if nu is None:
+        nu = problem.nu_fixed
     out, _ = simulate_windows(problem, z, nu)
     r = (out - problem.y) * problem.weight
     # Diverged windows: a large constant, so the step is rejected and its
     # derivative is zero instead of NaN.
-    return jnp.where(jnp.isfinite(r), r, DIVERGED * (problem.weight > 0)).ravel()
+    r = jnp.where(jnp.isfinite(r), r, DIVERGED * (problem.weight > 0)).ravel()
+    return jnp.concatenate([r, problem.prior * problem.mask * z])
 
 
 _PROGRESS: list[Progress | None] = [None]
@@ -176,7 +183,8 @@ def _sum_squares(problem: Problem, y):
 
 
 def _reweight(problem: Problem, y, win: Windows, sigma: np.ndarray, quanta: np.ndarray):
-    r = np.asarray(residuals(y, problem)).reshape(problem.weight.shape)
+    n_data = int(np.prod(problem.weight.shape))
+    r = np.asarray(residuals(y, problem))[:n_data].reshape(problem.weight.shape)
     scored = np.asarray(problem.weight) > 0
     new = sigma.copy()
     for k in range(sigma.shape[0]):
@@ -222,6 +230,7 @@ def build_problem(
     options: FitOptions,
     spans=None,
     mask=None,
+    prior=None,
 ) -> tuple[Problem, Windows]:
     if len({d.dt for d in datas}) != 1:
         raise ValueError("logs fitted together must share one sample rate")
@@ -253,6 +262,8 @@ def build_problem(
         features={k: jnp.asarray(v, dtype) for k, v in feats.items()},
         fixed=fixed,
         mask=jnp.ones(len(free), dtype) if mask is None else jnp.asarray(mask, dtype),
+        prior=jnp.zeros(len(free), dtype) if prior is None else jnp.asarray(prior, dtype),
+        nu_fixed=jnp.zeros((win.count, len(nuis)), dtype),
         dt=jnp.asarray(dt, dtype),
         free=tuple(free),
         coords=coords,
@@ -276,17 +287,24 @@ def fit(
     options: FitOptions = DEFAULT_OPTIONS,
     spans=None,
     label: str = "fit",
+    mask=None,
+    prior=None,
+    y0=None,
 ) -> FitResult:
     """Fit the `free` parameters, shared by all logs, from `start` (physical values;
-    parameters not in `start` take their nominal values and, if not free, stay)."""
+    parameters not in `start` take their nominal values and, if not free, stay).
+    `mask` (0/1 per free parameter) holds some at their start values inside the
+    same compiled problem; `prior` adds ridge residuals `prior * z`; `y0` warm-starts
+    from a previous solution `(z, nu)` (then no other start is tried)."""
     t0 = time.perf_counter()
     specs = {s.name: s for s in models[0].specs()}
     values = {n: float(start.get(n, specs[n].nominal)) for n in specs}
-    problem, win = build_problem(models, datas, free, values, options, spans)
+    problem, win = build_problem(models, datas, free, values, options, spans, mask, prior)
     candidates = [values]
-    if options.equation_error_start:
+    if y0 is None and options.equation_error_start:
         guess = {}
-        for m, d in zip(models, datas, strict=True):
+        for j, (m, d) in enumerate(zip(models, datas, strict=True)):
+            d = d if spans is None else d.span(*spans[j])  # only the data being fitted
             for k, v in m.initial_guess(d, values).items():
                 guess.setdefault(k, []).append(v)
         if guess:
@@ -296,20 +314,16 @@ def fit(
     scores = [float(_sum_squares(problem, initial_point(problem, c))) for c in candidates]
     scores = [s if np.isfinite(s) else np.inf for s in scores]
     best = candidates[int(np.argmin(scores))]
-    y = initial_point(problem, best)
+    y = initial_point(problem, best) if y0 is None else y0
     sigma = np.stack([d.sigma for d in datas])  # (logs, C)
     passes = 2 if options.reweight else 1
     total_steps = 0
     for k in range(passes):
-        progress = Progress(
-            label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress
-        )
+        progress = Progress(label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress)
         y, ssq, steps, ok = _minimise(problem, y, options, progress)
         total_steps += steps
         loss = float(ssq) / win.scored
-        progress.close(
-            f"{progress.label}: loss {loss:.4g} after {steps} steps ({time.perf_counter() - t0:.1f} s)"
-        )
+        progress.close(f"{progress.label}: loss {loss:.4g} after {steps} steps ({time.perf_counter() - t0:.1f} s)")
         if k + 1 < passes:
             # Noise levels by maximum likelihood: each log's channel scaled to the
             # RMS of its residuals (not below its quantisation noise), then refit.
@@ -318,9 +332,7 @@ def fit(
     vals = values_of(problem, y[0])
     _, per_log = simulate_windows(problem, y[0], y[1])
     out = {k: float(v) for k, v in vals.items()}
-    per_log_vals = (
-        [{"p0": float(p0)} for p0 in np.atleast_1d(np.asarray(per_log.p0))] if hasattr(per_log, "p0") else []
-    )
+    per_log_vals = [{"p0": float(p0)} for p0 in np.atleast_1d(np.asarray(per_log.p0))] if hasattr(per_log, "p0") else []
     if per_log_vals:
         out["p0"] = per_log_vals[0]["p0"]
     return FitResult(

@@ -125,12 +125,8 @@ def params_document(result: FitResult) -> dict:
         "wall_s": result.wall_s,
         "windows": int(result.windows.count),
         "window_samples": int(result.windows.length),
-        "per_log": [
-            {"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)
-        ],
-        "noise_std": [
-            dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma
-        ],
+        "per_log": [{"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)],
+        "noise_std": [dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma],
         "start": result.start.get("chosen"),
     }
     return doc

@@ -59,9 +59,7 @@ def fit_k_tau(data: LogData, values: dict, p0: float) -> dict:
     curve = _curve(c, xd)
     edges = np.quantile(xd, np.linspace(0, 1, 11))
     which = np.clip(np.searchsorted(edges, xd, side="right") - 1, 0, 9)
-    binned = np.array(
-        [[xd[which == b].mean(), kd[which == b].mean()] for b in range(10) if np.any(which == b)]
-    )
+    binned = np.array([[xd[which == b].mean(), kd[which == b].mean()] for b in range(10) if np.any(which == b)])
     b_curve = _curve(c, binned[:, 0])
     ss_tot = float(np.sum((binned[:, 1] - binned[:, 1].mean()) ** 2))
     return {
@@ -71,9 +69,7 @@ def fit_k_tau(data: LogData, values: dict, p0: float) -> dict:
         "quality": {
             "model_rel_rms": float(np.sqrt(np.mean(((curve - model) / model) ** 2))),
             "data_binned_rel_rms": float(np.sqrt(np.mean(((b_curve - binned[:, 1]) / b_curve) ** 2))),
-            "data_binned_r2": 1.0 - float(np.sum((b_curve - binned[:, 1]) ** 2)) / ss_tot
-            if ss_tot > 0
-            else math.nan,
+            "data_binned_r2": 1.0 - float(np.sum((b_curve - binned[:, 1]) ** 2)) / ss_tot if ss_tot > 0 else math.nan,
             "points": int(xd.size),
             "x_range_m": [float(xd.min()), float(xd.max())],
         },

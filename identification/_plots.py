@@ -82,9 +82,7 @@ def plot_fit(result: FitResult, directory, prefix: str = "fit") -> list[Path]:
             ax.errorbar(0.0, j, xerr=2 * r * 100, fmt="o", color="C0" if ok else "C3", capsize=3)
             se = unc.stderr.get(n)
             text = (
-                f"{result.values[n]:.4g} +- {se:.2g}"
-                if se is not None
-                else f"{result.values[n]:.4g}  not identifiable"
+                f"{result.values[n]:.4g} +- {se:.2g}" if se is not None else f"{result.values[n]:.4g}  not identifiable"
             )
             ax.text(105, j, text, va="center", fontsize=8)
         ax.set_yticks(yk, names)

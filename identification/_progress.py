@@ -28,9 +28,7 @@ class Progress:
         done = min(width, int(width * (step + 1) / max(self.total, 1)))
         bar = "#" * done + "." * (width - done)
         elapsed = time.perf_counter() - self.t0
-        self.stream.write(
-            f"\r{self.label} [{bar}] step {step + 1}/{self.total} loss {loss:.5g} ({elapsed:.0f} s)"
-        )
+        self.stream.write(f"\r{self.label} [{bar}] step {step + 1}/{self.total} loss {loss:.5g} ({elapsed:.0f} s)")
         self.stream.flush()
 
     def close(self, message: str = "") -> None:

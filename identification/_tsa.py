@@ -10,6 +10,7 @@ coarse linear encoder, so the window starts with the tension it was measured at.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -39,11 +40,7 @@ def rest_state(theta: np.ndarray, x: np.ndarray, f: np.ndarray, dt: float, min_s
     csum = np.concatenate([[0], np.cumsum(moving)])
     quiet = csum[n:] - csum[:-n]  # moving samples in each span of n
     still = np.flatnonzero(quiet == 0)
-    k = (
-        int(still[0])
-        if still.size
-        else int(np.argmin(np.convolve(np.abs(np.gradient(theta)), np.ones(n), "valid")))
-    )
+    k = int(still[0]) if still.size else int(np.argmin(np.convolve(np.abs(np.gradient(theta)), np.ones(n), "valid")))
     sl = slice(k, k + n)
     return np.array([np.mean(theta[sl]), np.mean(f[sl]), np.mean(x[sl])]), (k, k + n)
 
@@ -58,16 +55,17 @@ def log_data(log: Log) -> LogData:
         if q is None and col == "theta_rad":
             q = log.meta.rig.encoder_rad_per_count
         quanta.append(float(q or 0.0))
-    return LogData.from_arrays(
-        log.t, log.u, log.outputs, log.dt, quanta, ("theta", "i", "x", "f"), source=log
-    )
+    return LogData.from_arrays(log.t, log.u, log.outputs, log.dt, quanta, ("theta", "i", "x", "f"), source=log)
 
 
 class TSAFitModel(FitModel):
-    """The built-in rig model: `TSAPlant` plus the log's rest state."""
+    """The built-in rig model: `TSAPlant` plus the log's rest state. `extra_specs`
+    names the weights of the plant's `extra` term (a learned correction), in the
+    order of `Params.extra`."""
 
     plant: T.TSAPlant
     rest: Array  # theta [rad], f [N], x [m] at rest
+    extra_specs: tuple = eqx.field(static=True, default=())
 
     @classmethod
     def from_log(cls, log: Log, dtype=jnp.float64) -> tuple[TSAFitModel, LogData]:
@@ -76,11 +74,13 @@ class TSAFitModel(FitModel):
         return cls(plant=T.TSAPlant(log.meta.rig.rig(dtype)), rest=jnp.asarray(rest, dtype)), data
 
     def specs(self):
-        return T.PARAM_SPECS
+        return T.PARAM_SPECS + tuple(self.extra_specs)
 
     def params(self, values) -> T.Params:
         dtype = self.rest.dtype
         full = {s.name: jnp.asarray(values.get(s.name, s.nominal), dtype) for s in T.PARAM_SPECS}
+        if self.extra_specs:
+            full["extra"] = jnp.stack([jnp.asarray(values.get(s.name, s.nominal), dtype) for s in self.extra_specs])
         p = T.Params(**full)
         theta, f, x = self.rest[0], self.rest[1], self.rest[2]
         return p.replace(p0=x + self.plant.equilibrium_length(theta, f, p))

@@ -85,9 +85,10 @@ def uncertainty(
     problem = result.problem
     y = result.solution
     jac = jax.jacfwd(residuals)(y, problem)
-    r = np.asarray(residuals(y, problem))
-    Jz = np.asarray(jac[0])
-    Jn = np.asarray(jac[1]).reshape(r.size, -1)
+    n_data = int(np.prod(problem.weight.shape))
+    r = np.asarray(residuals(y, problem))[:n_data]  # the data, without ridge residuals
+    Jz = np.asarray(jac[0])[:n_data]
+    Jn = np.asarray(jac[1])[:n_data].reshape(r.size, -1)
     active = np.asarray(problem.mask) > 0
     names = tuple(n for n, a in zip(problem.free, active, strict=True) if a)
     Jz = Jz[:, active]

@@ -244,9 +244,7 @@ def test_emulator_default_rig_is_the_synthetic_one():
 
 
 def test_build_from_arguments_with_effects_and_params(tmp_path):
-    args = parser().parse_args(
-        ["--effect", "deadzone:u_dz=0.4", "--param", "R=8.5", "--rig", "load_mass_kg=0.7"]
-    )
+    args = parser().parse_args(["--effect", "deadzone:u_dz=0.4", "--param", "R=8.5", "--rig", "load_mass_kg=0.7"])
     rig, spec, faults = build(args)
     assert rig.values["u_dz"] == 0.4 and rig.values["R"] == 8.5 and rig.rig.load_mass_kg == 0.7
     assert spec.counts_per_rev == 1216 and spec.linear_nm_per_count == 40000 and spec.supply_mV == 12000
@@ -265,9 +263,7 @@ def test_build_from_arguments_with_effects_and_params(tmp_path):
     ],
 )
 def test_emulator_bad_input_is_one_line_exit_2(argv, needle):
-    p = subprocess.run(
-        [sys.executable, "-m", "hil.emulator", *argv], capture_output=True, text=True, timeout=60
-    )
+    p = subprocess.run([sys.executable, "-m", "hil.emulator", *argv], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
 

@@ -262,9 +262,7 @@ def test_log_writer_hands_only_whole_rows_to_the_os(tmp_path):
     from tsa_jax.logs import LogWriter
 
     path = tmp_path / "w.csv"
-    w = LogWriter(
-        path, LogMeta(sample_rate_hz=1000.0), ["t_s", "u_V", "i_A", "theta_rad", "x_m", "f_N"], flush_s=10
-    )
+    w = LogWriter(path, LogMeta(sample_rate_hz=1000.0), ["t_s", "u_V", "i_A", "theta_rad", "x_m", "f_N"], flush_s=10)
     header = path.read_bytes()
     for k in range(20000):  # ~600 kB, never flushed by time
         w.write([k * 1e-3, 0.123456789, 0.0, 1.0, 0.0, 13.9])
@@ -278,9 +276,7 @@ def test_log_writer_hands_only_whole_rows_to_the_os(tmp_path):
 
 
 def cli(*args, timeout=60):
-    return subprocess.run(
-        [sys.executable, "-m", "tsa_jax.hil", *args], capture_output=True, text=True, timeout=timeout
-    )
+    return subprocess.run([sys.executable, "-m", "tsa_jax.hil", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def one_line(p):

@@ -151,9 +151,7 @@ def test_sine_run_tracks_and_logs(emulator, controller, tmp_path):
     assert p.returncode == 0, p.stderr
     assert "completed 10 s" in p.stdout
     res = json.loads(summary.read_text())
-    assert res["tracking"]["rms_mm"] < TRACK_RMS_MM and res["tracking"]["max_mm"] < TRACK_MAX_MM, res[
-        "tracking"
-    ]
+    assert res["tracking"]["rms_mm"] < TRACK_RMS_MM and res["tracking"]["max_mm"] < TRACK_MAX_MM, res["tracking"]
     data = read_log(log)  # tsa-log/1, as identification reads it
     assert len(data) == res["samples"] == 1000  # skipped ticks too, flagged, on the uniform grid
     assert (data.extra["skipped"] == 1).sum() == res["timing"]["skipped"]

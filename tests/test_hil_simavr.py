@@ -52,9 +52,7 @@ def built():
 class Rig:
     def __init__(self, built, *args):
         elf, sim = built
-        self.proc = subprocess.Popen(
-            [str(sim), str(elf), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE
-        )
+        self.proc = subprocess.Popen([str(sim), str(elf), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self.port = self.proc.stdout.readline().decode().strip()
         assert self.port.startswith("/dev/"), self.proc.stderr.read()
         self.link = SerialLink(self.port)

@@ -99,9 +99,7 @@ def test_l_a_is_identified_from_a_fast_current_step_log():
     """Voltage steps sampled at 10 kHz, lightly loaded: the electrical transient
     (L_a / R = 31 us) shows in the current samples."""
     log, truth = generate(
-        SynthConfig(
-            duration_s=1.2, rate_hz=10000.0, excitation="steps", rest_s=0.2, step_s=0.02, step_v=4.0, seed=3
-        )
+        SynthConfig(duration_s=1.2, rate_hz=10000.0, excitation="steps", rest_s=0.2, step_s=0.02, step_v=4.0, seed=3)
     )
     tv = truth["truth"]["values"]
     free = ("R", "L_a", "K_b", "K_t", "J", "b")

@@ -38,9 +38,7 @@ def _one_line_error(capsys, argv, *needles):
 
 
 def test_help():
-    res = subprocess.run(
-        [sys.executable, "-m", "identification", "fit", "--help"], capture_output=True, text=True
-    )
+    res = subprocess.run([sys.executable, "-m", "identification", "fit", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "params.json" in res.stdout
 
 
@@ -74,9 +72,7 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
 
 def test_simulate_accepts_a_minimal_params_file(short_log, tmp_path):
     params = tmp_path / "min.json"
-    params.write_text(
-        json.dumps({"params": {"R": 9.7, "K_t": 0.1186, "K_b": 0.0611}, "effects": {}, "rig": {}})
-    )
+    params.write_text(json.dumps({"params": {"R": 9.7, "K_t": 0.1186, "K_b": 0.0611}, "effects": {}, "rig": {}}))
     assert main(["simulate", "--params", str(params), str(short_log), "-o", str(tmp_path / "p.csv")]) == 0
 
 

@@ -103,9 +103,7 @@ def test_asymmetric_friction_adds_downward_force_only_in_motion(plant, base, exc
     assert df[0] == 0.0  # at rest
 
 
-@pytest.mark.parametrize(
-    "effect,value", [("strand_friction", {"mu_s": 0.3}), ("motor_coulomb", {"tau_c": 0.004})]
-)
+@pytest.mark.parametrize("effect,value", [("strand_friction", {"mu_s": 0.3}), ("motor_coulomb", {"tau_c": 0.004})])
 def test_shaft_friction_slows_twisting_and_untwisting(plant, base, effect, value):
     """Strand friction, tau_s (1 + mu_s tanh(omega/omega_eps)), and motor Coulomb
     friction, tau_c tanh(omega/omega_eps), oppose the shaft's motion."""
@@ -208,9 +206,7 @@ def test_slack_string_carries_nothing(plant, base):
 def test_vmap_over_parameter_sets_matches_loop(plant, base, excitation):
     params, y0 = base
     k_s = jnp.array([3e4, 4e4, 6e4])
-    batch = jax.vmap(
-        lambda k: T.simulate(plant, params.replace(k_s=k), excitation[:200], y0, DT, 10).outputs
-    )(k_s)
+    batch = jax.vmap(lambda k: T.simulate(plant, params.replace(k_s=k), excitation[:200], y0, DT, 10).outputs)(k_s)
     for j, k in enumerate(k_s):
         single = _sim(plant, params.replace(k_s=k), excitation[:200], y0)
         np.testing.assert_allclose(np.asarray(batch[j]), np.asarray(single), rtol=1e-12, atol=1e-12)

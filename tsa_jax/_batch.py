@@ -41,8 +41,6 @@ def sharded_vmap(fn, in_axes=0, devices=None):
         in_specs = tuple(spec(ax) for ax in axes)
         # Each device runs its own slice of the batch, so shard_map's check that
         # scan carries are replicated or varying consistently does not apply.
-        return jax.shard_map(batched, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)(
-            *args
-        )
+        return jax.shard_map(batched, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)(*args)
 
     return call

@@ -40,9 +40,7 @@ EFFECTS: dict[str, EffectSpec] = {
         ),
         EffectSpec("motor_coulomb", ("tau_c",), ("tau_c",), "Coulomb friction in motor and gearbox"),
         EffectSpec("deadzone", ("u_dz",), ("u_dz",), "H-bridge dead band"),
-        EffectSpec(
-            "sensor_delay", ("d",), ("d",), "load channels x and f recorded late relative to theta and i"
-        ),
+        EffectSpec("sensor_delay", ("d",), ("d",), "load channels x and f recorded late relative to theta and i"),
         EffectSpec("current_offset", ("i_off",), ("i_off",), "offset of the current channel"),
         EffectSpec("radius_growth", ("rho",), ("rho",), "helix radius grows with twist"),
         EffectSpec("nonlinear_stiffness", ("kappa",), ("kappa",), "strands stiffen with stretch"),

@@ -63,14 +63,10 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
         "half the difference of upward and downward guide friction, (f_up - f_down)/2",
     ),
     ParamSpec("mu_s", "-", 0.0, 0.0, 0.95, "linear", 0.1, "strand_friction", "strand friction coefficient"),
-    ParamSpec(
-        "tau_c", "N m", 0.0, 0.0, 1.0, "linear", 5e-3, "motor_coulomb", "motor and gearbox Coulomb torque"
-    ),
+    ParamSpec("tau_c", "N m", 0.0, 0.0, 1.0, "linear", 5e-3, "motor_coulomb", "motor and gearbox Coulomb torque"),
     ParamSpec("u_dz", "V", 0.0, 0.0, 6.0, "linear", 0.5, "deadzone", "H-bridge dead band"),
     ParamSpec("d", "s", 0.0, 0.0, 0.1, "linear", 0.01, "sensor_delay", "delay of the x and f channels"),
-    ParamSpec(
-        "i_off", "A", 0.0, -1.0, 1.0, "linear", 0.02, "current_offset", "offset of the current channel"
-    ),
+    ParamSpec("i_off", "A", 0.0, -1.0, 1.0, "linear", 0.02, "current_offset", "offset of the current channel"),
     ParamSpec(
         "rho",
         "1/rev",
@@ -82,9 +78,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
         "radius_growth",
         "relative helix-radius growth per revolution",
     ),
-    ParamSpec(
-        "kappa", "1/m", 0.0, 0.0, 1e6, "linear", 2e3, "nonlinear_stiffness", "strand stiffening, 1/delta_h"
-    ),
+    ParamSpec("kappa", "1/m", 0.0, 0.0, 1e6, "linear", 2e3, "nonlinear_stiffness", "strand stiffening, 1/delta_h"),
 )
 SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}
 BASELINE_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS if s.effect is None)

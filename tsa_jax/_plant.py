@@ -99,9 +99,7 @@ class TSAPlant(AbstractPlant):
         taut = (delta > 0) & (T_el > 0)
         T = jnp.where(taut, T_el, 0.0)
         nT_over_l = rig.n * T / l
-        return StringForces(
-            p=p, l=l, delta=delta, T=T, F_z=nT_over_l * p, tau_s=nT_over_l * q * dq, taut=taut
-        )
+        return StringForces(p=p, l=l, delta=delta, T=T, F_z=nT_over_l * p, tau_s=nT_over_l * q * dq, taut=taut)
 
     def _accelerations(self, y, i, params: Params):
         """Shaft and load accelerations with current `i`, and their stiff diagonal

@@ -315,9 +315,7 @@ def check_arrays(path, data: dict[str, np.ndarray], meta: LogMeta) -> None:
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         k = int(bad[0])
-        raise NonIncreasingTimeError(
-            path, k + 2, "t_s", f"time {t[k + 1]!r} does not exceed the previous {t[k]!r}"
-        )
+        raise NonIncreasingTimeError(path, k + 2, "t_s", f"time {t[k + 1]!r} does not exceed the previous {t[k]!r}")
     if steps.size:
         expected = 1.0 / meta.sample_rate_hz
         median = float(np.median(steps))
@@ -344,8 +342,7 @@ def check_arrays(path, data: dict[str, np.ndarray], meta: LogMeta) -> None:
                 path,
                 k + 1,
                 c,
-                f"value {a[k]:g} exceeds {limits[c]:g} {_unit_of(c)}: "
-                f"cannot be sure the column is in {_unit_of(c)}",
+                f"value {a[k]:g} exceeds {limits[c]:g} {_unit_of(c)}: cannot be sure the column is in {_unit_of(c)}",
             )
 
 

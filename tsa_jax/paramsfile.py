@@ -73,9 +73,7 @@ def parse_document(doc, where="params") -> dict:
     values = {}
     for k, v in doc["params"].items():
         if k not in BASELINE:
-            raise ParamsFileError(
-                f"{where}: unknown parameter {k!r} in 'params' (known: {', '.join(BASELINE)})"
-            )
+            raise ParamsFileError(f"{where}: unknown parameter {k!r} in 'params' (known: {', '.join(BASELINE)})")
         if not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ParamsFileError(f"{where}: parameter {k!r} must be a finite number, got {v!r}")
         values[k] = float(v)

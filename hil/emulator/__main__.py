@@ -63,16 +63,12 @@ def parser() -> Parser:
         metavar="KEY=VALUE",
         help="rig entry (repeatable), e.g. spring_k_n_per_m=300",
     )
-    g.add_argument(
-        "--pretwist-rev", type=float, default=5.0, help="twist at power-on, revolutions (default 5)"
-    )
+    g.add_argument("--pretwist-rev", type=float, default=5.0, help="twist at power-on, revolutions (default 5)")
     g.add_argument("--noise-scale", type=float, default=1.0, help="multiply every sensor noise (default 1)")
     g.add_argument("--seed", type=int, default=0, help="random seed (sensor noise, injected faults)")
     g.add_argument("--substep-us", type=float, default=500.0, help="integration substep (default 500 us)")
     d = p.add_argument_group("the device and the cable")
-    d.add_argument(
-        "--baud", type=int, default=1_000_000, help="UART rate the bytes are paced at (default 1e6)"
-    )
+    d.add_argument("--baud", type=int, default=1_000_000, help="UART rate the bytes are paced at (default 1e6)")
     d.add_argument(
         "--protocol-version",
         type=int,

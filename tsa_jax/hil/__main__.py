@@ -34,9 +34,7 @@ class InputError(ValueError):
 
 
 def parser() -> Parser:
-    p = Parser(
-        prog="python -m tsa_jax.hil", description="Drive a TSA rig (or its emulator) over a serial port."
-    )
+    p = Parser(prog="python -m tsa_jax.hil", description="Drive a TSA rig (or its emulator) over a serial port.")
     sub = p.add_subparsers(dest="command", required=True, metavar="{run,info}", parser_class=Parser)
     r = sub.add_parser(
         "run",
@@ -56,9 +54,7 @@ def parser() -> Parser:
     )
     r.add_argument("--duration", type=float, required=True, help="seconds")
     r.add_argument("--log", required=True, type=Path, help="log CSV to write (sidecar JSON beside it)")
-    r.add_argument(
-        "--rate", type=float, help="loop rate in Hz (default: the controller's, else 100; <= 1000)"
-    )
+    r.add_argument("--rate", type=float, help="loop rate in Hz (default: the controller's, else 100; <= 1000)")
     r.add_argument("--baud", type=int, default=1_000_000, help="serial baud rate (default 1000000)")
     r.add_argument("--rig", type=Path, help="JSON with a 'rig' block for the log's sidecar "
                    "(default: the controller's model.rig)")  # fmt: skip
@@ -69,12 +65,8 @@ def parser() -> Parser:
     g.add_argument("--i-max", type=float, help="highest |current| allowed, A")
     g.add_argument("--max-missing", type=int, default=5, help="stop after this many ticks without telemetry")
     t = r.add_argument_group("timing")
-    t.add_argument(
-        "--telemetry-timeout-ms", type=float, help="wait for telemetry per tick (default 80%% of a period)"
-    )
-    t.add_argument(
-        "--spin-us", type=float, default=200.0, help="busy-wait this long before each tick (default 200)"
-    )
+    t.add_argument("--telemetry-timeout-ms", type=float, help="wait for telemetry per tick (default 80%% of a period)")
+    t.add_argument("--spin-us", type=float, default=200.0, help="busy-wait this long before each tick (default 200)")
     t.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO priority and locked memory")
     t.add_argument(
         "--home-twist-rev",
@@ -168,9 +160,7 @@ def cmd_run(args, load_controller) -> int:
         config = RunConfig(
             rate_hz=rate,
             duration_s=args.duration,
-            telemetry_timeout_s=None
-            if args.telemetry_timeout_ms is None
-            else args.telemetry_timeout_ms * 1e-3,
+            telemetry_timeout_s=None if args.telemetry_timeout_ms is None else args.telemetry_timeout_ms * 1e-3,
             spin_s=args.spin_us * 1e-6,
             home=None if args.home_twist_rev is None else (args.home_twist_rev * TWO_PI, 0.0),
             realtime=args.realtime,
@@ -192,9 +182,7 @@ def cmd_run(args, load_controller) -> int:
     nominal = {}
     params = (controller_doc.get("model") or {}).get("params") if isinstance(controller_doc, dict) else None
     if isinstance(params, dict):
-        nominal = {
-            k: params[k] for k in ("R", "L_a", "K_t", "K_b") if isinstance(params.get(k), (int, float))
-        }
+        nominal = {k: params[k] for k in ("R", "L_a", "K_t", "K_b") if isinstance(params.get(k), (int, float))}
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
     def open_log(info):
@@ -234,9 +222,7 @@ def cmd_run(args, load_controller) -> int:
         return RunLog(args.log, meta)
 
     stop = StopFlag()
-    previous = {
-        s: signal.signal(s, lambda signum, _f: stop.set(signum)) for s in (signal.SIGINT, signal.SIGTERM)
-    }
+    previous = {s: signal.signal(s, lambda signum, _f: stop.set(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         if config.realtime:
             err(f"realtime: {try_realtime()}")
@@ -245,9 +231,7 @@ def cmd_run(args, load_controller) -> int:
         except LinkError as e:
             err(str(e))
             return 4
-        result = run(
-            link, ctrl, trajectory, limits, config, open_log, stop, None if args.quiet else lambda s: err(s)
-        )
+        result = run(link, ctrl, trajectory, limits, config, open_log, stop, None if args.quiet else lambda s: err(s))
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -258,11 +242,7 @@ def cmd_run(args, load_controller) -> int:
     line = (
         f"{result.message}: {result.samples} samples at {rate:g} Hz"
         + (f", tracking RMS {track['rms_mm']:.2f} mm, max {track['max_mm']:.2f} mm" if track else "")
-        + (
-            f"; jitter p99 {tm['jitter_p99_us']:.0f} us, overruns {tm['overruns']}"
-            if "jitter_p99_us" in tm
-            else ""
-        )
+        + (f"; jitter p99 {tm['jitter_p99_us']:.0f} us, overruns {tm['overruns']}" if "jitter_p99_us" in tm else "")
         + f"; log {args.log}"
     )
     if result.reason == "completed":

@@ -56,11 +56,7 @@ class Status(enum.IntFlag):
 
 
 FAULTS = (
-    Status.FAULT_WATCHDOG
-    | Status.FAULT_TWIST_HIGH
-    | Status.FAULT_TWIST_LOW
-    | Status.FAULT_CURRENT
-    | Status.FAULT_FORCE
+    Status.FAULT_WATCHDOG | Status.FAULT_TWIST_HIGH | Status.FAULT_TWIST_LOW | Status.FAULT_CURRENT | Status.FAULT_FORCE
 )
 
 

@@ -142,9 +142,7 @@ def run(
     try:
         info = session.handshake(config.handshake_timeout_s)
         log = open_log(info)
-        session.configure(
-            limits.theta_max * DEVICE_MARGIN, limits.i_max * DEVICE_MARGIN, limits.f_max * DEVICE_MARGIN
-        )
+        session.configure(limits.theta_max * DEVICE_MARGIN, limits.i_max * DEVICE_MARGIN, limits.f_max * DEVICE_MARGIN)
         if config.home is not None:
             session.home(*config.home)
         m0 = session.sample(0.2)
@@ -208,9 +206,7 @@ def run(
                 try:
                     u = float(controller.step(meas_dict(t, m), {"x": x_ref, "dx": dx_ref, "ddx": ddx_ref}))
                 except Exception as e:  # a controller bug must still end in a safe stop
-                    raise SafetyStop(
-                        f"the controller failed at t={t:.3f} s: {type(e).__name__}: {e}"
-                    ) from None
+                    raise SafetyStop(f"the controller failed at t={t:.3f} s: {type(e).__name__}: {e}") from None
                 ctrl_us = (time.perf_counter() - c0) * 1e6
                 if not math.isfinite(u):
                     raise SafetyStop(f"the controller returned {u!r} at t={t:.3f} s")
@@ -232,10 +228,7 @@ def run(
             if config.progress_s and t >= next_report:
                 next_report += config.progress_s
                 err = f", tracking RMS {1e3 * _rms(errs):.2f} mm" if errs else ""
-                report(
-                    f"t={t:.0f}/{config.duration_s:g} s{err}, "
-                    f"overruns {ticker.overruns}, missing {missing_total}"
-                )
+                report(f"t={t:.0f}/{config.duration_s:g} s{err}, overruns {ticker.overruns}, missing {missing_total}")
         ticker.done()
         result.message = f"completed {config.duration_s:g} s"
     except Interrupted as e:

@@ -90,21 +90,18 @@ class SafetyMonitor:
             raise SafetyStop(f"the device disarmed itself at t={t:.3f} s (status 0x{meas.status:04x})")
         if meas.theta > L.theta_max:
             raise SafetyStop(
-                f"twist {meas.theta / TWO_PI:.2f} rev above the limit {L.theta_max / TWO_PI:.2f} rev "
-                f"at t={t:.3f} s"
+                f"twist {meas.theta / TWO_PI:.2f} rev above the limit {L.theta_max / TWO_PI:.2f} rev at t={t:.3f} s"
             )
         if meas.theta < L.theta_min:
             raise SafetyStop(
-                f"twist {meas.theta / TWO_PI:.2f} rev below the limit {L.theta_min / TWO_PI:.2f} rev "
-                f"at t={t:.3f} s"
+                f"twist {meas.theta / TWO_PI:.2f} rev below the limit {L.theta_min / TWO_PI:.2f} rev at t={t:.3f} s"
             )
         if meas.f > L.f_max:
             raise SafetyStop(f"force {meas.f:.2f} N above the limit {L.f_max:.2f} N at t={t:.3f} s")
         self._over_i = self._over_i + 1 if abs(meas.i) > L.i_max else 0
         if self._over_i >= L.current_samples:
             raise SafetyStop(
-                f"current {meas.i:.3f} A beyond the limit {L.i_max:.3f} A for {self._over_i} samples "
-                f"at t={t:.3f} s"
+                f"current {meas.i:.3f} A beyond the limit {L.i_max:.3f} A for {self._over_i} samples at t={t:.3f} s"
             )
 
     def telemetry(self, got: bool, t: float, period: float) -> None:

@@ -136,9 +136,7 @@ class CsvReference(Trajectory):
         header = [h.strip() for h in rows[0]]
         for col in ("t_s", "x_ref_m"):
             if col not in header:
-                raise TrajectoryError(
-                    f"{self.path}: needs columns t_s and x_ref_m (header: {', '.join(header)})"
-                )
+                raise TrajectoryError(f"{self.path}: needs columns t_s and x_ref_m (header: {', '.join(header)})")
         try:
             data = np.array([[float(c) for c in r] for r in rows[1:] if r], float)
         except ValueError as e:

@@ -67,9 +67,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rest", type=float, default=1.0, help="seconds at rest at the start (default 1)")
     p.add_argument("--step-v", type=float, default=3.0, help="voltage-step amplitude (steps)")
     p.add_argument("--step-s", type=float, default=0.05, help="voltage-step hold time (steps)")
-    p.add_argument("--hidden", metavar="KIND:k=v,...",
-                   help="a mechanism outside the catalogue, for blind tests: sticky:lo=M,hi=M,f=N "
-                   "(extra guide friction on lo<x<hi) or cable:x_h=M,k=N/m (a cable pulling down above x_h)")
+    p.add_argument(
+        "--hidden",
+        metavar="KIND:k=v,...",
+        help="a mechanism outside the catalogue, for blind tests: sticky:lo=M,hi=M,f=N "
+        "(extra guide friction on lo<x<hi) or cable:x_h=M,k=N/m (a cable pulling down above x_h)",
+    )
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiply every sensor noise")
     p.add_argument("--notes", default="", help="free text for the sidecar")
     return p
@@ -92,7 +95,9 @@ def main(argv=None) -> int:
             rig[k] = v
         hidden = parse_hidden(args.hidden) if args.hidden else (None, (), None)
         cfg = SynthConfig(
-            hidden=hidden[0], hidden_weights=hidden[1], hidden_info=hidden[2],
+            hidden=hidden[0],
+            hidden_weights=hidden[1],
+            hidden_info=hidden[2],
             rig=RigConfig.from_dict(rig),
             values=values,
             duration_s=args.duration,
@@ -120,10 +125,7 @@ def main(argv=None) -> int:
     truth_path = args.truth or args.output.with_suffix(".truth.json")
     truth_path.write_text(json.dumps(truth, indent=2) + "\n")
     effects = ", ".join(truth["effects"]) or "none"
-    print(
-        f"wrote {args.output} ({len(log)} samples at {args.rate:g} Hz; effects: {effects}); "
-        f"truth in {truth_path}"
-    )
+    print(f"wrote {args.output} ({len(log)} samples at {args.rate:g} Hz; effects: {effects}); truth in {truth_path}")
     return 0
 
 

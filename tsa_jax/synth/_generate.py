@@ -35,9 +35,7 @@ class SynthConfig:
     """What to generate. `values` are the true `Params` (flat dict of internal
     names; `p0` is derived from the initial equilibrium unless given)."""
 
-    rig: RigConfig = dataclasses.field(
-        default_factory=lambda: RigConfig(spring_k_n_per_m=300.0, spring_free_x_m=-0.03)
-    )
+    rig: RigConfig = dataclasses.field(default_factory=lambda: RigConfig(spring_k_n_per_m=300.0, spring_free_x_m=-0.03))
     values: dict = dataclasses.field(default_factory=dict)
     duration_s: float = 60.0
     rate_hz: float = 100.0
@@ -79,9 +77,7 @@ def multisine(rng: np.random.Generator, t: np.ndarray, lo: float, hi: float, res
     amps = (1.0 / freqs) * rng.uniform(0.5, 1.0, 9)
     phases = rng.uniform(0, TWO_PI, 9)
     s = (amps[:, None] * np.sin(TWO_PI * freqs[:, None] * t[None] + phases[:, None])).sum(0)
-    ds = (
-        amps[:, None] * TWO_PI * freqs[:, None] * np.cos(TWO_PI * freqs[:, None] * t[None] + phases[:, None])
-    ).sum(0)
+    ds = (amps[:, None] * TWO_PI * freqs[:, None] * np.cos(TWO_PI * freqs[:, None] * t[None] + phases[:, None])).sum(0)
     # Fade in from the rest twist (lo) with a smooth ramp over 3 s.
     tau = np.clip((t - rest_s) / 3.0, 0.0, 1.0)
     env = tau * tau * (3 - 2 * tau)

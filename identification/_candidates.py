@@ -1,0 +1,109 @@
+"""Candidate effects: a cheap score test first, then augmented fits of every
+candidate at once (one compiled, vmapped Levenberg-Marquardt over effect masks).
+
+Score test: at the baseline optimum, the sensitivity s_e of the residuals to an
+effect's parameter (one Jacobian-vector product), with what the baseline's own
+parameters and nuisances could absorb projected out, s~ = (I - P_A) s_e. The
+statistic z_e = s~^T r / sqrt(sum_w (s~_w^T r_w)^2) is the cluster-robust score
+over windows: large |z_e| says the residual leans the way the effect would move
+it. Effects bounded below by zero count only when the score points up.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._fit import Problem, residuals
+
+
+def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dict[str, bool]) -> dict[str, float]:
+    """Robust score z per effect (name -> z), at the baseline solution `y`."""
+    z, nu = y
+    n_data = int(np.prod(problem.weight.shape))
+    W = problem.weight.shape[0]
+    r = np.asarray(residuals(y, problem))[:n_data]
+    jac = jax.jacfwd(residuals)(y, problem)
+    active = np.asarray(problem.mask) > 0
+    A = np.concatenate([np.asarray(jac[0])[:n_data][:, active], np.asarray(jac[1])[:n_data].reshape(n_data, -1)], 1)
+    scale = np.linalg.norm(A, axis=0)
+    keep = scale > 1e-12 * max(scale.max(), 1e-300)
+    Q, R_, _ = _qr_basis(A[:, keep] / scale[keep])
+    names = list(effect_index)
+    masks = []
+    for n in names:
+        m = np.asarray(problem.mask).copy()
+        m[effect_index[n]] = 1.0
+        masks.append(m)
+    masks = jnp.asarray(np.stack(masks))
+    units = jnp.asarray(np.eye(len(problem.free))[[effect_index[n] for n in names]])
+    sens = np.asarray(_sensitivities(problem, y, masks, units))[:, :n_data]
+    out = {}
+    for k, n in enumerate(names):
+        s = sens[k]
+        st = s - Q @ (Q.T @ s)
+        g = st * r
+        denom = np.sqrt(np.sum(g.reshape(W, -1).sum(axis=1) ** 2))
+        zk = float(np.sum(g) / denom) if denom > 0 else 0.0
+        # moving the parameter up lowers the loss when the gradient s~.r < 0
+        if one_sided[n]:
+            zk = max(-zk, 0.0)
+        else:
+            zk = abs(zk)
+        out[n] = zk
+    return out
+
+
+def _qr_basis(A):
+    Q, R_ = np.linalg.qr(A)
+    d = np.abs(np.diag(R_))
+    good = d > 1e-10 * max(d.max(), 1e-300)
+    return Q[:, good], R_, good
+
+
+@eqx.filter_jit
+def _sensitivities(problem: Problem, y, masks, units):
+    def one(mask, unit):
+        p = eqx.tree_at(lambda q: q.mask, problem, mask)
+        return jax.jvp(lambda zz: residuals((zz, y[1]), p), (y[0],), (unit,))[1]
+
+    return jax.vmap(one)(masks, units)
+
+
+@eqx.filter_jit
+def _solve_masks(problem: Problem, masks, y0s, rtol: float, atol: float, max_steps: int):
+    """One Levenberg-Marquardt solve per mask, vmapped: one compilation for all."""
+
+    def one(mask, y0):
+        p = eqx.tree_at(lambda q: q.mask, problem, mask)
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)  # y0 = (z, None): nuisances held
+        sol = optx.least_squares(residuals, solver, y0, args=p, max_steps=max_steps, throw=False)
+        r = residuals(sol.value, p)
+        return sol.value, jnp.sum(r * r)
+
+    return jax.vmap(one, in_axes=(0, (0, None)))(masks, y0s)
+
+
+def fit_masks(
+    problem: Problem, masks: np.ndarray, z0s, nu, max_steps: int = 30, chunk: int = 5, rtol: float = 1e-4, report=None
+):
+    """Fit the global parameters of every mask from its start `z0s` (one row per
+    mask), the window nuisances held at `nu` (those of the model the candidates
+    extend: seven times fewer columns in each Jacobian), in chunks, until no
+    candidate's sum of squares improves by more than `rtol` over a chunk."""
+    masks = jnp.asarray(masks)
+    problem = eqx.tree_at(lambda q: q.nu_fixed, problem, nu)
+    y, before, steps = (z0s, None), None, 0
+    while steps < max_steps:
+        y, ssq = _solve_masks(problem, masks, y, rtol, rtol, chunk)
+        ssq = np.asarray(ssq)
+        steps += chunk
+        if report:
+            report(steps, ssq)
+        if before is not None and np.all(before - ssq <= rtol * ssq):
+            break
+        before = ssq
+    return y[0], ssq

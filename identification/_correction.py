@@ -1,0 +1,114 @@
+"""A generic learned correction inside the physics, for mismatches outside the
+catalogue: a sparse regression over a feature library that enters the load's
+force balance and the shaft's torque balance.
+
+    F_corr(x, v)       = sum_k phi_k(x)     (a_k + b_k tanh(v / v_eps))       [N]
+    tau_corr(theta, w) = sum_k psi_k(theta) (c_k + d_k tanh(omega / w_eps))   [N m]
+
+phi_k, psi_k are Gaussian bumps over the range the log visits. a, c are
+position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
+friction (a rough stretch of guide, a tight spot of the strands). The weights
+are fitted by ridge-regularised least squares through the simulator, groups that
+carry little are pruned (sequential thresholding), and the survivors refitted;
+the result is described by where it acts, how large it is and which state
+variables it depends on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+import tsa_jax as T
+from tsa_jax._effects import OMEGA_EPS, V_EPS
+
+GROUPS = ("load_static", "load_friction", "shaft_static", "shaft_friction")
+
+
+@dataclasses.dataclass(frozen=True)
+class FeatureLibrary:
+    """`extra` term of `TSAPlant`: weights `w` = [x centres (K), x width, theta
+    centres (K), theta width, a (K), b (K), c (K), d (K)]; centres and widths are
+    held, a-d fitted. Hashable, and the same for every log of K centres, so one
+    compiled fit serves them all."""
+
+    n_centres: int = 8
+
+    def __call__(self, theta, omega, x, v, w):
+        K = self.n_centres
+        xc, xw = w[:K], w[K]
+        tc, tw = w[K + 1 : 2 * K + 1], w[2 * K + 1]
+        a, b, c, d = (w[2 * K + 2 + j * K : 2 * K + 2 + (j + 1) * K] for j in range(4))
+        phi = jnp.exp(-0.5 * ((x[..., None] - xc) / xw) ** 2)
+        psi = jnp.exp(-0.5 * ((theta[..., None] - tc) / tw) ** 2)
+        force = jnp.sum(phi * (a + b * jnp.tanh(v / V_EPS)[..., None]), axis=-1)
+        torque = jnp.sum(psi * (c + d * jnp.tanh(omega / OMEGA_EPS)[..., None]), axis=-1)
+        return force, torque
+
+
+def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dict]:
+    """ParamSpecs of the library's weights (centres spread over the ranges the
+    log visits) and the held values of centres and widths."""
+    K = lib.n_centres
+    xc = [float(v) for v in np.linspace(*x_range, K)]
+    tc = [float(v) for v in np.linspace(*theta_range, K)]
+    xw = float(max((x_range[1] - x_range[0]) / (K - 1), 1e-4))
+    tw = float(max((theta_range[1] - theta_range[0]) / (K - 1), 1e-2))
+    specs, held = [], {}
+
+    def spec(name, nominal, scale, lo, hi, doc):
+        specs.append(T.ParamSpec(name, "", nominal, lo, hi, "linear", scale, "correction", doc))
+
+    for k in range(K):
+        spec(f"cx{k}", xc[k], 1.0, -10.0, 10.0, "x centre [m]")
+        held[f"cx{k}"] = float(xc[k])
+    spec("wx", xw, 1.0, 0.0, 10.0, "x width [m]")
+    held["wx"] = float(xw)
+    for k in range(K):
+        spec(f"ct{k}", tc[k], 1.0, -1e4, 1e4, "theta centre [rad]")
+        held[f"ct{k}"] = float(tc[k])
+    spec("wt", tw, 1.0, 0.0, 1e4, "theta width [rad]")
+    held["wt"] = float(tw)
+    for g, scale in zip(GROUPS, (0.1, 0.1, 1e-3, 1e-3), strict=True):
+        for k in range(K):
+            spec(f"{g}{k}", 0.0, scale, -1e3, 1e3, f"{g} weight {k}")
+    return tuple(specs), held
+
+
+def weight_names(lib: FeatureLibrary) -> tuple[str, ...]:
+    return tuple(f"{g}{k}" for g in GROUPS for k in range(lib.n_centres))
+
+
+def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
+    """What the fitted correction looks like: its size per group, where it acts,
+    and the mechanism that pattern suggests."""
+    K = lib.n_centres
+    w = np.array([values[s] for s in _all_names(lib)])
+    xs = np.linspace(*x_range, 200)
+    ts = np.linspace(*theta_range, 200)
+    out = {}
+    for g in GROUPS:
+        wk = np.array([values[f"{g}{k}"] for k in range(K)])
+        grid = xs if g.startswith("load") else ts
+        centres = w[:K] if g.startswith("load") else w[K + 1 : 2 * K + 1]
+        width = w[K] if g.startswith("load") else w[2 * K + 1]
+        profile = (np.exp(-0.5 * ((grid[:, None] - centres) / width) ** 2) * wk).sum(axis=1)
+        peak = float(np.max(np.abs(profile)))
+        active = np.abs(profile) > 0.3 * peak if peak > 0 else np.zeros_like(grid, bool)
+        out[g] = {
+            "peak": peak,
+            "unit": "N" if g.startswith("load") else "N m",
+            "variable": "x" if g.startswith("load") else "theta",
+            "active_range": [float(grid[active].min()), float(grid[active].max())] if active.any() else None,
+            "sign": float(np.sign(profile[np.argmax(np.abs(profile))])) if peak > 0 else 0.0,
+            "profile": profile,
+            "grid": grid,
+        }
+    return out
+
+
+def _all_names(lib: FeatureLibrary):
+    K = lib.n_centres
+    return [f"cx{k}" for k in range(K)] + ["wx"] + [f"ct{k}" for k in range(K)] + ["wt"] + list(weight_names(lib))

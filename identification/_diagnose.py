@@ -1,0 +1,642 @@
+"""Diagnose: locate the mismatch, name the missing physics, model it, show the
+fit improve (report schema `tsa-diagnosis/1`, DESIGN.md section 5).
+
+1. Fit the baseline on the training span (first 70 %), predict the rest.
+2. Locate: per channel, the time intervals and state regions where the residual
+   exceeds what sensor noise explains.
+3. Name: rank the catalogue by a score test, fit every effect at once (vmapped
+   over effect masks, warm-started from the baseline), keep the one whose
+   validation improvement beats a threshold calibrated on effect-free logs;
+   then a second one by forward selection.
+4. Off-catalogue: if a structured residual remains, fit a learned correction
+   inside the physics and describe it.
+5. Report, in numbers and in words.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import tsa_jax as T
+from tsa_jax._effects import EFFECTS, effect_to_public
+
+from . import _locate as L
+from ._candidates import fit_masks, score_test
+from ._correction import FeatureLibrary, describe, library_specs, weight_names
+from ._fit import DEFAULT_OPTIONS, FitOptions, Problem, build_problem, fit, initial_point, simulate_windows, values_of
+from ._fitlogs import BASELINE_FREE, models_for, start_values
+from ._tsa import TSAFitModel
+
+SCHEMA = "tsa-diagnosis/1"
+EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
+# Acceptance thresholds on the relative improvement of the noise-normalised
+# validation sum of squares, calibrated on effect-free synthetic logs by
+# experiments/calibrate_diagnose.py (see its JSON): a catalogue effect, and the
+# learned correction (many more parameters, so a higher bar). A residual
+# pattern counts as structure above STRUCTURE_Z.
+ACCEPT_REL = 0.03
+CORRECTION_REL = 0.10
+STRUCTURE_Z = 8.0
+REPORT_Z = 5.0
+
+
+@dataclasses.dataclass
+class Stage:
+    """One fitted model: which effects, its solution, validation figures."""
+
+    effects: tuple[str, ...]
+    y: tuple
+    values: dict
+    val: dict
+
+
+def _mask(problem: Problem, effects=(), extra_on: bool = False) -> np.ndarray:
+    m = np.zeros(len(problem.free))
+    for k, n in enumerate(problem.free):
+        if n in BASELINE_FREE or any(n in EFFECTS[e].internal for e in effects):
+            m[k] = 1.0
+        if extra_on and not (n in BASELINE_FREE or n in EFFECT_PARAMS):
+            m[k] = 1.0
+    return m
+
+
+@eqx.filter_jit
+def _predict(problem: Problem, z):
+    nu = jnp.zeros((problem.u.shape[0], len(problem.nuis_idx)), z.dtype)
+    return simulate_windows(problem, z, nu)[0]
+
+
+def _validation(problem_val: Problem, z, mask) -> dict:
+    """nrmse per channel (RMS error / std of the measured channel over the span),
+    their mean square (val_loss) and the noise-normalised sum of squares."""
+    p = eqx.tree_at(lambda q: q.mask, problem_val, jnp.asarray(mask))
+    out = np.asarray(_predict(p, z))
+    y, w = np.asarray(p.y), np.asarray(p.weight)
+    scored = w > 0
+    nrmse, ssr = {}, 0.0
+    for c, name in enumerate(L.CHANNELS):
+        sel = scored[..., c]
+        e = (out - y)[..., c][sel]
+        meas = y[..., c][sel]
+        nrmse[name] = float(np.sqrt(np.mean(e**2)) / max(np.std(meas), 1e-300))
+        ssr += float(np.sum((e * w[..., c][sel]) ** 2))
+    if not np.isfinite(ssr):
+        ssr = math.inf
+    return {"val_nrmse": nrmse, "val_loss": float(np.mean([v**2 for v in nrmse.values()])), "ssr": ssr}
+
+
+def _series(train: Problem, starts_t, y, val: Problem, starts_v, z_val, n: int):
+    """Residual time series (measured - predicted) over the whole log, per channel:
+    the training windows with their fitted nuisances, the validation windows
+    predicted from the data's states; NaN where nothing is scored."""
+    e = np.full((n, 4), np.nan)
+    for prob, starts, out in (
+        (train, starts_t, simulate_windows(train, y[0], y[1])[0]),
+        (val, starts_v, _predict(val, z_val)),
+    ):
+        out, yy, w = np.asarray(out), np.asarray(prob.y), np.asarray(prob.weight)
+        for k in range(out.shape[0]):
+            ok = w[k, :, 0] > 0
+            idx = starts[k] + np.flatnonzero(ok)
+            keep = idx < n
+            e[idx[keep]] = (yy[k] - out[k])[ok][keep]
+    return e
+
+
+def _problems(models, datas, free, values, options, n_train, n, mask, sigma):
+    """Training and validation problems (and their window starts); the validation
+    span is predicted from the data's states (no nuisances) and weighted with the
+    training fit's noise levels (the training span too)."""
+    train, win_t = build_problem(models, datas, free, values, options, [(0, n_train)], mask)
+    val, win_v = build_problem(
+        models, datas, free, values, dataclasses.replace(options, nuisances=False), [(n_train, n)], mask
+    )
+    weigh = lambda q: eqx.tree_at(  # noqa: E731
+        lambda p: p.weight, q, jnp.where(q.weight > 0, 1.0 / jnp.asarray(sigma[0], q.weight.dtype), 0.0)
+    )
+    return weigh(train), win_t.start, weigh(val), win_v.start
+
+
+def diagnose_log(
+    log,
+    log_name,
+    train_fraction: float = 0.7,
+    plots=None,
+    progress: bool = True,
+    options: FitOptions = DEFAULT_OPTIONS,
+    allow_correction: bool = True,
+) -> dict:
+    """The `tsa-diagnosis/1` report of one log (a dict)."""
+    t_start = time.perf_counter()
+    timing = {}
+    say = (lambda *a: print(*a, flush=True)) if progress else (lambda *a: None)
+    n = len(log)
+    n_train = int(round(train_fraction * n))
+    if n_train < 400 or n - n_train < 200:
+        raise ValueError(f"log too short to diagnose ({n} samples): need 400 to train and 200 to validate")
+    dt = log.dt
+    effects = tuple(EFFECTS)
+    models, datas = models_for([log], effects)
+    values0 = start_values([log])
+    held = models[0].unresolved(values0, dt)
+    free = tuple(n_ for n_ in BASELINE_FREE if n_ not in held) + EFFECT_PARAMS
+    opts = dataclasses.replace(options, progress=progress)
+
+    # 1. baseline on the training span
+    say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
+    mask0 = np.array([1.0 if n_ in BASELINE_FREE else 0.0 for n_ in free])
+    base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0)
+    timing["baseline_fit_s"] = time.perf_counter() - t_start
+    train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma)
+    loc = lambda y: _locate(train, st_t, y, val, st_v, n, log.t, states, sigma_noise, dt)  # noqa: E731
+    y_base = base.solution
+    stages = {(): Stage((), y_base, base.values, _validation(val, y_base[0], mask0))}
+    t1 = time.perf_counter()
+
+    # 2. locate, on the baseline's residuals over the whole log
+    states = L.state_variables(log.t, log.u, log.theta, log.x, dt)
+    sigma_noise = {c: float(s) for c, s in zip(L.CHANNELS, datas[0].sigma, strict=True)}
+    located, residual_series, patterns = loc(y_base)
+    timing["locate_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+
+    # 3. name: score test, then every effect fitted at once
+    index = {e: free.index(EFFECTS[e].internal[0]) for e in effects}
+    one_sided = {e: T.SPECS[EFFECTS[e].internal[0]].lower >= 0.0 for e in effects}
+    scores = score_test(train, y_base, index, one_sided)
+    say("score test: " + ", ".join(f"{e} {scores[e]:.1f}" for e in sorted(scores, key=lambda k: -scores[k])))
+    masks = np.stack([_mask(train, (e,)) for e in effects])
+    z0s = jnp.stack([y_base[0]] * len(effects))
+    report = (lambda s, q: say(f"candidates: {s} steps")) if progress else None
+    zs, _ = fit_masks(train, masks, z0s, y_base[1], report=report)
+    singles = {}
+    for k, e in enumerate(effects):
+        singles[(e,)] = _stage((e,), train, val, masks[k], zs[k], y_base[1])
+    timing["candidates_s"] = time.perf_counter() - t2
+    findings, accepted = [], ()
+    gains = {e: _gain(stages[()].val, singles[(e,)].val) for e in effects}
+    best = max(effects, key=lambda e: gains[e])
+    for e in sorted(effects, key=lambda e: -gains[e]):
+        st = singles[(e,)]
+        ok = e == best and gains[e] > ACCEPT_REL and _moved(st.values, e)
+        if ok:
+            # the screening fit held the window nuisances: refit the accepted
+            # model in full (same compiled solver as the baseline)
+            st = _refit(models, datas, free, st, (e,), train, val, opts, n_train)
+            singles[(e,)] = st
+            gains[e] = _gain(stages[()].val, st.val)
+            accepted = (e,)
+        findings.append(_finding(e, st, gains[e], scores[e], ok, stages[()]))
+    stages.update(singles)
+    # forward selection of a second effect
+    if accepted:
+        t3 = time.perf_counter()
+        first = stages[accepted]
+        others = [e for e in effects if e not in accepted]
+        masks2 = np.stack([_mask(train, (accepted[0], e)) for e in others] + [_mask(train, accepted)])
+        report = (lambda s, q: say(f"second effect: {s} steps")) if progress else None
+        zs2, _ = fit_masks(train, masks2, jnp.stack([first.y[0]] * len(masks2)), first.y[1], report=report)
+        pairs = {e: _stage((accepted[0], e), train, val, masks2[k], zs2[k], first.y[1]) for k, e in enumerate(others)}
+        # against the first effect refitted the same way (the batch's last row)
+        ref = _stage(accepted, train, val, masks2[-1], zs2[-1], first.y[1])
+        g2 = {e: _gain(ref.val, pairs[e].val) for e in others}
+        e2 = max(others, key=lambda e: g2[e])
+        if g2[e2] > ACCEPT_REL and _moved(pairs[e2].values, e2):
+            st2 = _refit(models, datas, free, pairs[e2], (accepted[0], e2), train, val, opts, n_train)
+            g2[e2] = _gain(first.val, st2.val)
+            if g2[e2] > ACCEPT_REL:
+                accepted = (accepted[0], e2)
+                stages[accepted] = st2
+                findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
+        timing["second_effect_s"] = time.perf_counter() - t3
+    final = stages[accepted]
+
+    # 4. off-catalogue: structure left in the final model's residuals?
+    correction = None
+    t4 = time.perf_counter()
+    _, left_series, left_patterns = loc(final.y)
+    strongest = max((abs(p.z) for p in left_patterns), default=0.0)
+    if allow_correction and strongest > STRUCTURE_Z:
+        say(f"structured residual remains (z = {strongest:.1f}): fitting a learned correction")
+        correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, states, dt, say)
+        if correction is not None and correction["gain"] > CORRECTION_REL:
+            correction["accepted"] = True
+            final_corr = correction
+        else:
+            final_corr = None
+    else:
+        final_corr = None
+    timing["correction_s"] = time.perf_counter() - t4
+
+    report = _report(
+        log_name,
+        n_train,
+        n,
+        log,
+        stages[()],
+        final,
+        accepted,
+        located,
+        findings,
+        correction,
+        final_corr,
+        gains,
+        scores,
+        left_patterns,
+    )
+    timing["total_s"] = time.perf_counter() - t_start
+    report["timing_s"] = timing
+    if plots:
+        from ._plots_diagnose import plot_diagnosis
+
+        plot_diagnosis(
+            plots,
+            log,
+            states,
+            residual_series,
+            left_series if not accepted else None,
+            stages,
+            accepted,
+            located,
+            gains,
+            final_corr,
+            correction,
+            train,
+            val,
+        )
+    return report
+
+
+def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
+    p = eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask))
+    vals = {k: float(v) for k, v in values_of(p, z).items()}
+    return Stage(tuple(effects), (z, nu), vals, _validation(val, z, mask))
+
+
+def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train) -> Stage:
+    mask = _mask(train, effects)
+    res = fit(
+        models,
+        datas,
+        free,
+        stage.values,
+        dataclasses.replace(opts, reweight=False),
+        [(0, n_train)],
+        label=f"refit {'+'.join(effects)}",
+        mask=mask,
+        y0=stage.y,
+    )
+    return _stage(effects, train, val, mask, res.solution[0], res.solution[1])
+
+
+def _gain(before: dict, after: dict) -> float:
+    """Relative improvement of the validation loss (mean square of the channels'
+    nrmse, DESIGN.md section 5)."""
+    if not np.isfinite(after["val_loss"]) or before["val_loss"] <= 0:
+        return -math.inf
+    return 1.0 - after["val_loss"] / before["val_loss"]
+
+
+def _moved(values: dict, effect: str) -> bool:
+    """The fitted effect is not stuck at zero (a bound) or negligible: at least a
+    hundredth of its parameter's typical scale (`ParamSpec.scale`)."""
+    return any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
+
+
+def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):
+    series = _series(train, st_t, y, val, st_v, y[0], n)
+    ok = np.all(np.isfinite(series), axis=1)
+    res = {c: series[ok, k] for k, c in enumerate(L.CHANNELS)}
+    st = {k: v[ok] for k, v in states.items()}
+    taus = {c: L.correlation_time(e) for c, e in res.items()}
+    pats = L.patterns(res, st, sigma, taus)
+    located = []
+    for c in L.CHANNELS:
+        top = [p for p in pats if p.channel == c and abs(p.z) > REPORT_Z][:2]
+        for p in top:
+            spans = L.intervals(np.where(p.mask, res[c], 0.0), t[ok], sigma[c], taus[c], 0.3, dt)
+            located.append(
+                {
+                    "channel": c,
+                    "where": p.where,
+                    "intervals_s": spans[:20],
+                    "state_region": p.region,
+                    "share": round(p.share, 4),
+                    "mean_residual": p.mean,
+                    "z": round(p.z, 2),
+                    "words": L.describe_pattern(p),
+                }
+            )
+    located.sort(key=lambda m: -abs(m["z"]))
+    return located, series, pats
+
+
+def _finding(effect, stage, gain, score, accepted, before, second=False) -> dict:
+    pub = effect_to_public(effect, stage.values)
+    val = stage.val
+    evidence = _evidence(effect, pub, gain, score, before, stage)
+    return {
+        "effect": effect,
+        "params": pub,
+        "val_loss": val["val_loss"],
+        "val_nrmse": val["val_nrmse"],
+        "improvement": gain,
+        "score": score,
+        "accepted": bool(accepted),
+        "second": second,
+        "evidence": evidence,
+    }
+
+
+def _evidence(effect, pub, gain, score, before, stage) -> str:
+    chans = max(L.CHANNELS, key=lambda c: before.val["val_nrmse"][c] - stage.val["val_nrmse"][c])
+    drop = 1 - stage.val["val_nrmse"][chans] / max(before.val["val_nrmse"][chans], 1e-300)
+    params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in pub.items())
+    return (
+        f"{effect} with {params}: validation loss {100 * gain:+.1f} %, score test z = {score:.1f}; "
+        f"the {L.NAMES[chans]} error drops by {100 * drop:.0f} %"
+    )
+
+
+def _fmt(name, v):
+    unit = {
+        "f_up": "N",
+        "f_down": "N",
+        "mu_s": "",
+        "tau_c": "N m",
+        "u_dz": "V",
+        "d": "s",
+        "i_off": "A",
+        "rho": "/rev",
+        "kappa": "1/m",
+    }.get(name, "")
+    return f"{v:.3g} {unit}".strip()
+
+
+# --- the learned correction --------------------------------------------------
+
+
+def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, states, dt, say):
+    lib = FeatureLibrary()
+    xr = (float(np.quantile(log.x[:n_train], 0.01)), float(np.quantile(log.x[:n_train], 0.99)))
+    tr = (float(np.quantile(log.theta[:n_train], 0.01)), float(np.quantile(log.theta[:n_train], 0.99)))
+    specs, held = library_specs(lib, xr, tr)
+    models, datas = models_for([log], tuple(EFFECTS))
+    models = [eqx.tree_at(lambda m: m.plant, m, T.TSAPlant(m.plant.rig, extra=lib)) for m in models]
+    models = [TSAFitModel(plant=m.plant, rest=m.rest, extra_specs=specs) for m in models]
+    wn = weight_names(lib)
+    free_c = tuple(free) + wn
+    values = {**final.values, **held, **{w: 0.0 for w in wn}}
+    mask = np.concatenate([_mask_for(free, accepted), np.ones(len(wn))])
+    prior = np.concatenate([np.zeros(len(free)), np.full(len(wn), 0.5)])
+    train, st_t, val, st_v = _problems(models, datas, free_c, values, opts, n_train, n, mask, sigma)
+    train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
+    z0 = initial_point(train, values)[0]
+    report = (lambda s, q: say(f"correction: {s} steps")) if say else None
+    z1, _ = fit_masks(train, mask[None], z0[None], final.y[1], report=report)
+    vals1 = {k: float(v) for k, v in values_of(eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask)), z1[0]).items()}
+    # sequential thresholding: drop the feature groups that carry little, refit
+    desc = describe(lib, vals1, xr, tr)
+    peaks = {g: d["peak"] for g, d in desc.items()}
+    scale = {"load_static": sigma[0][3], "load_friction": sigma[0][3], "shaft_static": 1e-4, "shaft_friction": 1e-4}
+    rel = {g: peaks[g] / scale[g] for g in peaks}
+    keep = {g: rel[g] > 0.5 and rel[g] > 0.2 * max(rel.values()) for g in peaks}
+    if not any(keep.values()):
+        keep[max(rel, key=rel.get)] = True
+    mask2 = mask.copy()
+    z_start = np.asarray(z1[0]).copy()
+    for j, w in enumerate(wn):
+        if not keep[w.rstrip("0123456789")]:
+            mask2[len(free) + j] = 0.0
+            z_start[len(free) + j] = 0.0
+    z2, _ = fit_masks(train, mask2[None], jnp.asarray(z_start)[None], final.y[1], report=report)
+    p2 = eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask2))
+    vals2 = {k: float(v) for k, v in values_of(p2, z2[0]).items()}
+    v = _validation(val, z2[0], mask2)
+    desc = describe(lib, vals2, xr, tr)
+    return {
+        "val": v,
+        "gain": _gain(final.val, v),
+        "groups": {g: d for g, d in desc.items() if keep[g]},
+        "values": vals2,
+        "x_range": xr,
+        "theta_range": tr,
+        "accepted": False,
+        "mask": mask2,
+        "train": train,
+        "val_problem": val,
+        "z": z2[0],
+        "nu": final.y[1],
+        "starts": (st_t, st_v),
+    }
+
+
+def _mask_for(free, effects):
+    return np.array(
+        [1.0 if (n in BASELINE_FREE or any(n in EFFECTS[e].internal for e in effects)) else 0.0 for n in free]
+    )
+
+
+def correction_summary(corr: dict) -> tuple[str, dict]:
+    """Words and numbers for the learned correction: variables, region, size,
+    and the physical mechanism the pattern suggests."""
+    parts, mech = [], []
+    out = {}
+    for g, d in sorted(corr["groups"].items(), key=lambda kv: -kv[1]["peak"]):
+        lo, hi = d["active_range"] or (None, None)
+        if g.startswith("load"):
+            region = f"x between {1e3 * lo:.1f} and {1e3 * hi:.1f} mm" if lo is not None else "everywhere"
+            size = f"{d['peak']:.2g} N"
+        else:
+            region = (
+                f"twist between {lo / (2 * math.pi):.1f} and {hi / (2 * math.pi):.1f} rev"
+                if lo is not None
+                else "everywhere"
+            )
+            size = f"{1e3 * d['peak']:.2g} mN m"
+        out[g] = {
+            "variables": ["x", "v"]
+            if g == "load_friction"
+            else ["x"]
+            if g == "load_static"
+            else ["theta", "omega"]
+            if g == "shaft_friction"
+            else ["theta"],
+            "region": {d["variable"]: [lo, hi]},
+            "peak": d["peak"],
+            "unit": d["unit"],
+        }
+        if g == "load_friction":
+            parts.append(f"extra friction on the load of up to {size} for {region}, opposing the motion")
+            mech.append(f"a rough or sticky stretch of the guide ({region})")
+        elif g == "load_static":
+            way = "down" if d["sign"] < 0 else "up"
+            parts.append(f"an extra force pulling the load {way}, up to {size}, for {region}, whatever the motion")
+            mech.append(
+                "a cable, hose or spring acting on the load"
+                if way == "down"
+                else "a support or magnet lifting the load" + f" ({region})"
+            )
+        elif g == "shaft_friction":
+            parts.append(f"extra friction torque in the drive of up to {size} for {region}")
+            mech.append(f"the strands rubbing or a tight spot in the drive ({region})")
+        else:
+            parts.append(f"an extra twist-dependent torque of up to {size} for {region}")
+            mech.append(f"the string's torque deviating from the helix model ({region}), e.g. strand crossing")
+    return "; ".join(parts), {"groups": out, "mechanism": mech}
+
+
+# --- the report --------------------------------------------------------------
+
+
+def _report(
+    log_name,
+    n_train,
+    n,
+    log,
+    base: Stage,
+    final: Stage,
+    accepted,
+    located,
+    findings,
+    correction,
+    final_corr,
+    gains,
+    scores,
+    left_patterns,
+) -> dict:
+    t = log.t
+    split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
+    baseline = {
+        "params": _public_params(base.values, ()),
+        "val_nrmse": base.val["val_nrmse"],
+        "val_loss": base.val["val_loss"],
+    }
+    fin_vals = final_corr["val"] if final_corr else final.val
+    final_block = {
+        "effects": list(accepted),
+        "params": _public_params(final.values, accepted),
+        "val_nrmse": fin_vals["val_nrmse"],
+        "val_loss": fin_vals["val_loss"],
+    }
+    report = {
+        "schema": SCHEMA,
+        "log": str(log_name),
+        "split": split,
+        "baseline": baseline,
+        "mismatch": [
+            {k: m[k] for k in ("channel", "where", "intervals_s", "state_region", "share", "mean_residual", "z")}
+            for m in located
+        ],
+        "findings": findings,
+        "final": final_block,
+    }
+    if correction is not None:
+        words, detail = correction_summary(correction)
+        report["correction"] = {
+            "accepted": bool(final_corr),
+            "improvement": correction["gain"],
+            "val_loss": correction["val"]["val_loss"],
+            "val_nrmse": correction["val"]["val_nrmse"],
+            "description": words,
+            **detail,
+        }
+        if final_corr:
+            final_block["correction"] = "learned (see correction)"
+    report["summary"] = _summary(report, located, accepted, findings, correction, final_corr)
+    return report
+
+
+def _public_params(values: dict, effects) -> dict:
+    out = {k: values[k] for k in T.BASELINE_NAMES if k in values}
+    for e in effects:
+        out.update(effect_to_public(e, values))
+    return out
+
+
+_WORDS = {
+    "asymmetric_friction": lambda p: (
+        f"the load rises against {p['f_up']:.2f} N of guide friction but falls against "
+        f"only {p['f_down']:.2f} N: the guide friction is asymmetric"
+    ),
+    "strand_friction": lambda p: (
+        f"twisting takes {100 * p['mu_s']:.0f} % more string torque than untwisting gives "
+        "back: there is friction among the strands"
+    ),
+    "motor_coulomb": lambda p: f"the motor and gearbox lose {1e3 * p['tau_c']:.2g} mN m to Coulomb friction",
+    "deadzone": lambda p: f"the H-bridge passes nothing below {p['u_dz']:.2f} V: it has a dead band",
+    "sensor_delay": lambda p: f"the load position and force are recorded {1e3 * p['d']:.0f} ms late",
+    "current_offset": lambda p: f"the current sensor reads {1e3 * p['i_off']:+.0f} mA off",
+    "radius_growth": lambda p: (
+        f"the helix radius grows by {100 * p['rho']:.2f} % per revolution of twist, "
+        "so the string shortens faster than the model says at high twist"
+    ),
+    "nonlinear_stiffness": lambda p: (
+        f"the strands stiffen with stretch (kappa = {p['kappa']:.3g} 1/m): the string is not a linear spring"
+    ),
+}
+
+
+def _summary(report, located, accepted, findings, correction, final_corr) -> str:
+    base, fin = report["baseline"], report["final"]
+    parts = []
+    if located:
+        m = located[0]
+        parts.append(f"Where it differs: {_located_words(m)}.")
+    else:
+        parts.append("The baseline model explains the recording to the sensor noise: no residual pattern stands out.")
+    for f in findings:
+        if f["accepted"]:
+            cut = _cut(base if not f["second"] else None, f, report)
+            parts.append(
+                f"{_WORDS[f['effect']](f['params'])[0].upper()}{_WORDS[f['effect']](f['params'])[1:]}; "
+                f"modelling it cuts the validation error by {cut}."
+            )
+    if final_corr:
+        words, _ = correction_summary(correction)
+        parts.append(
+            f"No catalogue effect explains the rest; a learned correction inside the physics does: {words} "
+            f"(suggests: {', '.join(correction_summary(correction)[1]['mechanism'])}). It cuts the "
+            f"validation sum of squares by {100 * correction['gain']:.0f} %."
+        )
+    if not accepted and not final_corr:
+        best = max(findings, key=lambda f: f["improvement"]) if findings else None
+        if best is not None and located:
+            parts.append(
+                f"No catalogue effect improves the prediction by more than noise would "
+                f"(best: {best['effect']}, {100 * best['improvement']:+.1f} %)."
+            )
+        elif best is not None:
+            parts.append(
+                f"No missing physics found (best candidate {best['effect']}, "
+                f"{100 * best['improvement']:+.1f} %, is within what noise gives)."
+            )
+    parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
+    return " ".join(parts)
+
+
+def _located_words(m) -> str:
+    k, unit = (1e3, "mm") if m["channel"] == "x" else (1.0, L.UNITS[m["channel"]])
+    verb = "higher" if m["mean_residual"] > 0 else "lower"
+    return (
+        f"the measured {L.NAMES[m['channel']]} runs {abs(m['mean_residual']) * k:.2g} {unit} {verb} than the "
+        f"baseline predicts when {m['where']}"
+    )
+
+
+def _cut(_, finding, report) -> str:
+    base = report["baseline"]["val_nrmse"]
+    fin = finding["val_nrmse"]
+    c = max(L.CHANNELS, key=lambda ch: base[ch] - fin[ch])
+    drop = 1 - fin[c] / max(base[c], 1e-300)
+    return f"{100 * drop:.0f} % on the {L.NAMES[c]} ({100 * finding['improvement']:.0f} % overall)"
+
+
+__all__ = ["diagnose_log", "initial_point"]

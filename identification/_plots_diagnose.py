@@ -1,0 +1,128 @@
+"""Figures of a diagnosis (PNG): residuals against the state variable where the
+mismatch lives, before/after overlays of the affected channels, the candidates'
+scores against the acceptance threshold, and the learned correction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import _locate as L  # noqa: E402
+
+SCALE = {"theta": (1.0, "rad"), "i": (1e3, "mA"), "x": (1e3, "mm"), "f": (1.0, "N")}
+STATE_LABEL = {
+    "v": ("load speed", 1e3, "mm/s"),
+    "omega": ("twist rate", 1.0, "rad/s"),
+    "theta": ("twist", 1.0, "rad"),
+    "x": ("load position", 1e3, "mm"),
+    "u": ("voltage", 1.0, "V"),
+    "t": ("time", 1.0, "s"),
+}
+
+
+def _binned(xv, yv, bins=30):
+    edges = np.quantile(xv, np.linspace(0, 1, bins + 1))
+    idx = np.clip(np.searchsorted(edges, xv, side="right") - 1, 0, bins - 1)
+    centres = np.array([xv[idx == b].mean() for b in range(bins) if np.any(idx == b)])
+    means = np.array([yv[idx == b].mean() for b in range(bins) if np.any(idx == b)])
+    return centres, means
+
+
+def plot_diagnosis(directory, log, states, before, after, located, findings, threshold, report) -> list[Path]:
+    """`before`, `after`: residual series (N, 4) of the baseline and the final model."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    top = located[0] if located else None
+    chans = [top["channel"]] if top else ["f"]
+    if top:
+        for m in located[1:]:
+            if m["channel"] not in chans:
+                chans.append(m["channel"])
+    chans = chans[:2]
+
+    # residuals against the state variable of the strongest pattern
+    var = next(iter(top["state_region"])).strip("|") if top else "v"
+    label, k_s, unit_s = STATE_LABEL.get(var, (var, 1.0, ""))
+    fig, axes = plt.subplots(len(chans), 1, figsize=(9, 3.6 * len(chans)), squeeze=False)
+    for ax, c in zip(axes[:, 0], chans, strict=True):
+        j = L.CHANNELS.index(c)
+        k_c, unit_c = SCALE[c]
+        for series, name, color in ((before, "baseline", "C3"), (after, "final model", "C0")):
+            ok = np.isfinite(series[:, j])
+            xs, ys = states[var][ok] * k_s, series[ok, j] * k_c
+            ax.plot(xs, ys, ".", ms=1.0, color=color, alpha=0.25)
+            cx, cy = _binned(xs, ys)
+            ax.plot(cx, cy, "-o", ms=3, color=color, label=f"{name} (binned mean)")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel(f"{label} [{unit_s}]")
+        ax.set_ylabel(f"{L.NAMES[c]} residual [{unit_c}]")
+        ax.legend(fontsize=8)
+    fig.suptitle("measured - predicted, against the state where the mismatch lives")
+    fig.tight_layout()
+    paths.append(directory / "residuals_vs_state.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # before/after overlays over the validation span
+    t = log.t
+    val = t >= report["split"]["validation"][0]
+    fig, axes = plt.subplots(len(chans), 1, figsize=(11, 3.2 * len(chans)), squeeze=False, sharex=True)
+    meas = {"theta": log.theta, "i": log.i, "x": log.x, "f": log.f}
+    for ax, c in zip(axes[:, 0], chans, strict=True):
+        j = L.CHANNELS.index(c)
+        k_c, unit_c = SCALE[c]
+        sel = val & np.isfinite(before[:, j]) & np.isfinite(after[:, j])
+        ax.plot(t[sel], meas[c][sel] * k_c, ".", ms=1.5, color="0.4", label="measured")
+        ax.plot(t[sel], (meas[c][sel] - before[sel, j]) * k_c, "-", lw=0.7, color="C3", label="baseline")
+        ax.plot(t[sel], (meas[c][sel] - after[sel, j]) * k_c, "-", lw=0.7, color="C0", label="final model")
+        ax.set_ylabel(f"{L.NAMES[c]} [{unit_c}]")
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time [s] (validation span, predicted from the data's states)")
+    fig.tight_layout()
+    paths.append(directory / "overlay.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # candidates
+    firsts = [f for f in findings if not f.get("second")]
+    names = [f["effect"] for f in firsts]
+    gains = [100 * max(f["improvement"], -5.0 if np.isfinite(f["improvement"]) else -5.0) for f in firsts]
+    fig, ax = plt.subplots(figsize=(9, 4))
+    colors = ["C2" if f["accepted"] else "0.6" for f in firsts]
+    ax.barh(names, gains, color=colors)
+    ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:.0f} %")
+    for y, f in enumerate(firsts):
+        ax.text(max(gains[y], 0) + 1, y, f"score z {f['score']:.1f}", va="center", fontsize=8)
+    ax.set_xlabel("validation-loss improvement [%] (green: accepted)")
+    ax.invert_yaxis()
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    paths.append(directory / "candidates.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def plot_correction(directory, correction) -> Path:
+    directory = Path(directory)
+    groups = correction["groups"]
+    fig, axes = plt.subplots(len(groups), 1, figsize=(8, 2.8 * len(groups)), squeeze=False)
+    for ax, (g, d) in zip(axes[:, 0], groups.items(), strict=True):
+        k, unit = (1e3, "mm") if d["variable"] == "x" else (1.0, "rad")
+        kv, uv = (1.0, "N") if d["unit"] == "N" else (1e3, "mN m")
+        ax.plot(d["grid"] * k, d["profile"] * kv, color="C4")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel(f"{d['variable']} [{unit}]")
+        ax.set_ylabel(f"{g} [{uv}]")
+    fig.suptitle("learned correction inside the physics (force on the load / torque on the shaft)")
+    fig.tight_layout()
+    path = directory / "correction.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
