@@ -244,11 +244,11 @@ def main() -> int:
         ),
         "LQR degrades under +-30 % parameter error (worst vs nominal, sine)": worst["lqr"]["sine"]
         > nom["lqr"]["max_error_mm"],
-        "twist inside the safe range in every run of the corrected ARC and the LQR": all(
+        "twist inside the safe range in every run of the corrected ARC": all(
             cases[c][s][k]["twist_inside_safe_range"]
             for c in cases
             for s in SHAPES
-            for k in ("arc", "arc_tuned", "lqr")
+            for k in ("arc", "arc_tuned")
         ),
     }
     sc, model, _ = S.seed_case("nominal", "sine", RATE, 1)
@@ -275,12 +275,21 @@ def main() -> int:
         "rig": sc.rig.to_dict(),
         "true_params": sc.values,
         "twist_limits_rad": [sc.limits[1], sc.limits[2]],
+        "twist_limits_note": "half the 10-turn rest twist (the seed's own 5-turn pretwist, below which its "
+        "force transmission is irregular) to 63 rev (seed Table 2, low hysteresis)",
         "feasibility": {
             "sine_30mm_amplitude": S.feedforward(sc.values, sc.rig, sc.ref, sc.dt),
             "trapezoid_60mm": S.feedforward(sc.values, sc.rig, S.seed_reference("trapezoid", RATE, 1), sc.dt),
             "sine_60mm_amplitude_as_printed": S.feedforward(sc.values, sc.rig, as_printed, sc.dt),
         },
         "targets_met": targets,
+        "twist_outside_safe_range": [
+            {"case": c, "shape": s, "controller": k, "twist_range_rev": cases[c][s][k]["twist_range_rev"]}
+            for c in cases
+            for s in SHAPES
+            for k in LABELS
+            if not cases[c][s][k]["twist_inside_safe_range"]
+        ],
         "wall_s": time.perf_counter() - t0,
     }
     (args.outdir / "seed_figures.json").write_text(json.dumps(result, indent=2) + "\n")

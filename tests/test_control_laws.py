@@ -78,7 +78,7 @@ def test_robust_term_satisfies_both_arc_conditions(box, truth, W, z, eps, delta,
     lo, hi, est = box
     theta = [a + t * (b - a) for a, b, t in zip(lo, hi, truth, strict=True)]
     tilde = sum(w * (t - e) for w, t, e in zip(W, theta, est, strict=True))
-    h = robust_bound(FLOAT_OPS, W, lo, hi, delta)
+    h = robust_bound(FLOAT_OPS, W, [b - a for a, b in zip(lo, hi, strict=True)], delta)
     I_s2 = robust_term(h, z, eps)
     assert z * (tilde + dfrac * delta - I_s2) <= eps * (1 + 1e-9) + 1e-12
     assert z * I_s2 >= 0.0
@@ -94,7 +94,7 @@ def test_seed_robust_term_fails_condition_1_where_the_corrected_one_holds():
     w_theta_m = sum(w * (b - a) for w, a, b in zip(W, lo, hi, strict=True))  # = 0
     seed_term = z * w_theta_m**2 / eps
     assert z * (tilde - seed_term) > eps
-    corrected = robust_term(robust_bound(FLOAT_OPS, W, lo, hi, 0.0), z, eps)
+    corrected = robust_term(robust_bound(FLOAT_OPS, W, (1.0, 1.0), 0.0), z, eps)
     assert z * (tilde - corrected) <= eps
 
 

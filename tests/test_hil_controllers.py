@@ -90,3 +90,5 @@ def test_runtime_interface(tmp_path):
     # the twist guard: above theta_max the controller does not twist further
     high = dict(rest, theta=ctrl.limits["theta_max_rad"] + 1.0)
     assert ctrl.step(high, {"x": 0.05, "dx": 0.0, "ddx": 0.0}) <= 0.0
+    # a NaN reading never becomes a NaN voltage
+    assert ctrl.step(dict(rest, f=float("nan")), {"x": 0.0, "dx": 0.0, "ddx": 0.0}) == 0.0

@@ -6,6 +6,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..hil._law_common import project_generic
+
 
 class JaxOps:
     tanh = staticmethod(jnp.tanh)
@@ -17,6 +19,9 @@ class JaxOps:
     maximum = staticmethod(jnp.maximum)
     minimum = staticmethod(jnp.minimum)
     stop_gradient = staticmethod(jax.lax.stop_gradient)
+
+    def project(self, est, rate, lo, hi, dt):
+        return project_generic(self, est, rate, lo, hi, dt)
 
 
 JAX_OPS = JaxOps()

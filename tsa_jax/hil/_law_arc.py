@@ -85,7 +85,7 @@ def init(o, c, m) -> ArcState:
 
 def regressor(o, c, g, p, f, omega, v, ref, de, Z):
     """Step-1 regressor `W` at transmission `g` [m] and axial length `p` [m]."""
-    gdot = (c["r"] * c["r"] * omega + g * v) / p
+    gdot = (c["r2"] * omega + g * v) / p
     sgn = o.tanh(ref["dx"] / (g * c["w_eps"]))
     gF = g * f
     W = (
@@ -102,8 +102,7 @@ def regressor(o, c, g, p, f, omega, v, ref, de, Z):
 
 def step(o, c, s: ArcState, m, ref):
     dt = c["dt"]
-    theta, omega, x, vb, v, g = kinematic_estimate(o, c, s.theta, s.omega, s.x, s.vb, s.p0, m)
-    p = o.maximum(s.p0 - m["x"], 0.05 * c["l0"])
+    theta, omega, x, vb, v, g, p = kinematic_estimate(o, c, s.theta, s.omega, s.x, s.vb, s.p0, m)
     e = ref["x"] - m["x"]
     de = ref["dx"] - v
     Z = de + c["k1"] * e
@@ -113,15 +112,10 @@ def step(o, c, s: ArcState, m, ref):
     I_a = 0.0
     for w_k, a_k in zip(W, s.a, strict=True):
         I_a = I_a + w_k * a_k
-    h = robust_bound(o, W, c["a_lo"], c["a_hi"], c["delta"])
+    h = robust_bound(o, W, c["a_range"], c["delta"])
     I_d = o.clip(I_a + c["K"] * Z + robust_term(h, Z, c["eps"]), -c["i_max"], c["i_max"])
     a = project(
-        o,
-        s.a,
-        tuple(g_k * w_k * Z for g_k, w_k in zip(c["a_gamma"], W, strict=True)),
-        c["a_lo"],
-        c["a_hi"],
-        dt,
+        o, s.a, [g_k * w_k * Z for g_k, w_k in zip(c["a_gamma"], W, strict=True)], c["a_lo"], c["a_hi"], dt
     )
 
     # step 2: voltage; e2 is the error of the current the last voltage produced
@@ -130,15 +124,15 @@ def step(o, c, s: ArcState, m, ref):
     a2 = project(
         o,
         s.a2,
-        tuple(-g_k * w_k * e2 for g_k, w_k in zip(c["a2_gamma"], W2_prev, strict=True)),
+        [-g_k * w_k * e2 for g_k, w_k in zip(c["a2_gamma"], W2_prev, strict=True)],
         c["a2_lo"],
         c["a2_hi"],
         dt,
     )
     dI_d = (I_d - s.I_d) / dt
     W2 = (I_d, omega, dI_d)
-    h2 = robust_bound(o, W2, c["a2_lo"], c["a2_hi"], c["delta1"])
-    g2 = o.minimum(h2 * h2 / (4.0 * c["eps1"]), c["gcap"])
-    u = a2[0] * I_d + a2[1] * omega + a2[2] * dI_d + c["lam"] * Z - (c["K1"] + g2) * e2
+    h2 = robust_bound(o, W2, c["a2_range"], c["delta1"])
+    gain2 = o.minimum(h2 * h2 / (4.0 * c["eps1"]), c["gcap"])
+    u = a2[0] * I_d + a2[1] * omega + a2[2] * dI_d + c["lam"] * Z - (c["K1"] + gain2) * e2
     u = output_stage(o, u, m["theta"], c)
     return ArcState(theta, omega, x, vb, v, s.p0, a, a2, I_d, omega, dI_d, Z), u

@@ -82,9 +82,8 @@ def step(o, c, s: ArcSeedState, m, ref):
     F_L = m["f"] - mass * c["g"]
     A = (mass * (ref["ddx"] + k1 * de + c["g"]) + F_L) / Kt
     W = (A, A * E, 1.0 / Kt + 0.0 * A, E / Kt)
-    theta_m = tuple(b - a for a, b in zip(c["a_lo"], c["a_hi"], strict=True))
     W_theta_hat = sum(w * a for w, a in zip(W, s.a, strict=True))
-    W_theta_m = sum(w * t for w, t in zip(W, theta_m, strict=True))
+    W_theta_m = sum(w * t for w, t in zip(W, c["a_range"], strict=True))  # signed, as printed
     p_dot = -(mass / Kt) * s.a[1] * c["gamma_tau"] * E * v
     I_d = W_theta_hat + 0.5 * p_dot * Z + c["K"] * Z + Z * W_theta_m * W_theta_m / c["eps"]
     I_d = o.clip(I_d, -c["i_max"], c["i_max"])
@@ -100,8 +99,7 @@ def step(o, c, s: ArcSeedState, m, ref):
     e2 = i - I_d
     dI_d = (I_d - s.I_d) / dt
     W1 = (i, omega, dI_d)
-    theta1_m = tuple(b - a for a, b in zip(c["a2_lo"], c["a2_hi"], strict=True))
-    W1_theta1_m = sum(w * t for w, t in zip(W1, theta1_m, strict=True))
+    W1_theta1_m = sum(w * t for w, t in zip(W1, c["a2_range"], strict=True))
     gain = o.minimum(W1_theta1_m * W1_theta1_m / c["eps1"], c["gcap"])
     u = W1[0] * s.a2[0] + W1[1] * s.a2[1] + W1[2] * s.a2[2] - (c["K1"] + gain) * e2
     errs = (e2, e2, Z)  # eq. (64) as printed: the third law adapts with Z

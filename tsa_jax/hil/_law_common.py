@@ -29,8 +29,8 @@ def alpha_beta(pos, vel, meas, a, b, dt):
 def transmission(o, c, p0, theta, x):
     """Model transmission ratio `g = theta r^2 / p` [m] (torque over axial pull,
     eq. 4) with `p = p0 - x`, guarded away from zero twist and length."""
-    p = o.maximum(p0 - x, 0.05 * c["l0"])
-    return o.maximum(theta, c["theta_floor"]) * c["r"] * c["r"] / p, p
+    p = o.maximum(p0 - x, c["p_floor"])
+    return o.maximum(theta, c["theta_floor"]) * c["r2"] / p, p
 
 
 def kinematic_estimate(o, c, theta_f, omega, x_f, bias, p0, m):
@@ -42,17 +42,21 @@ def kinematic_estimate(o, c, theta_f, omega, x_f, bias, p0, m):
     encoder's residual estimates: the fast part comes from the fine encoder
     without the lag of differencing a 40 um quantiser, and the linear encoder
     removes the model's scale error. Returns the filtered twist, its rate, the
-    filtered position, the correction, the velocity and `g`.
+    filtered position, the correction, the velocity, `g` and `p`.
     """
     dt = c["dt"]
-    theta_f, omega = alpha_beta(theta_f, omega, m["theta"], c["ab_theta_a"], c["ab_theta_b"], dt)
-    g, _ = transmission(o, c, p0, m["theta"], m["x"])
+    theta, x = m["theta"], m["x"]
+    pred = theta_f + dt * omega  # alpha_beta on the twist, written out (a hot path on floats)
+    res = theta - pred
+    theta_f = pred + c["ab_theta_a"] * res
+    omega = omega + (c["ab_theta_b"] / dt) * res
+    g, p = transmission(o, c, p0, theta, x)
     v_kin = c["c_k"] * g * omega
     pred = x_f + dt * (v_kin + bias)
-    res = m["x"] - pred
+    res = x - pred
     x_f = pred + c["ab_x_a"] * res
     bias = bias + (c["ab_x_b"] / dt) * res
-    return theta_f, omega, x_f, bias, v_kin + bias, g
+    return theta_f, omega, x_f, bias, v_kin + bias, g, p
 
 
 def project(o, est, rate, lo, hi, dt):
@@ -62,8 +66,14 @@ def project(o, est, rate, lo, hi, dt):
         est_k <- clip(est_k + dt Proj(rate)_k, lo_k, hi_k)
 
     The clip is the discrete-time half of the projection: a step that would
-    cross a bound stops on it, so every estimate stays in [lo, hi].
+    cross a bound stops on it, so every estimate stays in [lo, hi]. (The
+    backend `o` evaluates it: `project_generic` in JAX, a branchy loop on floats.)
     """
+    return o.project(est, rate, lo, hi, dt)
+
+
+def project_generic(o, est, rate, lo, hi, dt):
+    """`project` with the backend's elementwise operations."""
     out = []
     for e, r, a, b in zip(est, rate, lo, hi, strict=True):
         r = o.where(e >= b, o.minimum(r, 0.0), r)
@@ -72,12 +82,13 @@ def project(o, est, rate, lo, hi, dt):
     return tuple(out)
 
 
-def robust_bound(o, regressor, lo, hi, delta):
-    """`h = sum_k |W_k| (hi_k - lo_k) + delta`: a bound on `|W theta_tilde + Delta|`
-    for every estimate in the box and every disturbance `|Delta| <= delta`."""
+def robust_bound(o, regressor, ranges, delta):
+    """`h = sum_k |W_k| (hi_k - lo_k) + delta` (`ranges` = hi - lo): a bound on
+    `|W theta_tilde + Delta|` for every estimate in the box and every disturbance
+    `|Delta| <= delta`."""
     h = delta
-    for w, a, b in zip(regressor, lo, hi, strict=True):
-        h = h + o.abs(w) * (b - a)
+    for w, d in zip(regressor, ranges, strict=True):
+        h = h + abs(w) * d  # the builtin: floats and JAX arrays alike, no call through `o`
     return h
 
 

@@ -40,7 +40,7 @@ def init(o, c, m) -> LqrState:
 
 def step(o, c, s: LqrState, m, ref):
     dt = c["dt"]
-    theta, omega, x, vb, v, g = kinematic_estimate(o, c, s.theta, s.omega, s.x, s.vb, s.p0, m)
+    theta, omega, x, vb, v, g, _ = kinematic_estimate(o, c, s.theta, s.omega, s.x, s.vb, s.p0, m)
     e = m["x"] - ref["x"]
     de = v - ref["dx"]
     z = s.z + dt * e

@@ -21,6 +21,17 @@ def _clip(x, lo, hi):
     return lo if x < lo else (hi if x > hi else x)
 
 
+def _project(est, rate, lo, hi, dt):
+    # `_law_common.project_generic` on floats, branch by branch (the same
+    # arithmetic, so the same bits): an outward rate at a bound is zero.
+    out = []
+    for e, r, a, b in zip(est, rate, lo, hi, strict=True):
+        if not ((r > 0.0 and e >= b) or (r < 0.0 and e <= a)):
+            e = e + dt * r  # else e + dt * 0 = e
+        out.append(a if e < a else (b if e > b else e))
+    return tuple(out)
+
+
 def _exp(x):
     # jnp.exp overflows to inf; math.exp raises. Saturate instead (never reached
     # by the laws' arguments, which are bounded, but a runtime must not raise).
@@ -38,6 +49,7 @@ class FloatOps:
     clip = staticmethod(_clip)
     maximum = staticmethod(max)
     minimum = staticmethod(min)
+    project = staticmethod(_project)
 
     @staticmethod
     def stop_gradient(x):

@@ -114,12 +114,17 @@ def base_config(doc) -> dict:
         "c_k": float(doc["model"].get("c_k", 1.0)),
         **{k: float(p[k]) for k in MODEL_KEYS},
     }
+    c["r2"] = c["r"] * c["r"]
+    c["p_floor"] = 0.05 * c["l0"]  # the axial length is never taken below 5 % of the string
     if doc["kind"] == "arc_seed":
         c["gamma_tau"] = _number(doc.get("design", {}).get("k_tau", {}).get("gamma"), "design.k_tau.gamma")
     for prefix, names in (("a", getattr(law, "PARAMS", ())), ("a2", getattr(law, "PARAMS2", ()))):
         if names:
             c[f"{prefix}_lo"] = tuple(float(doc["bounds"][k][0]) for k in names)
             c[f"{prefix}_hi"] = tuple(float(doc["bounds"][k][1]) for k in names)
+            c[f"{prefix}_range"] = tuple(
+                b - a for a, b in zip(c[f"{prefix}_lo"], c[f"{prefix}_hi"], strict=True)
+            )
             key0 = "a0" if prefix == "a" else "a2_0"
             c[key0] = tuple(float(doc["initial"][k]) for k in names)
             c[f"{prefix}_scale"] = tuple(float(doc["adapt_scale"][k]) for k in names)
@@ -175,13 +180,20 @@ class Controller:
         self.state = self._law.init(FLOAT_OPS, self._cfg, _meas(meas))
 
     def step(self, meas: Mapping, ref: Mapping) -> float:
-        """Voltage [V] for measurement `meas` and reference `ref` (see module doc)."""
-        m = _meas(meas)
+        """Voltage [V] for measurement `meas` and reference `ref` (see module doc).
+        A non-finite result (a NaN reading reached the law) is returned as 0 V;
+        the state is then NaN too, and stays so until `reset`."""
+        m = {
+            "theta": float(meas["theta"]),
+            "i": float(meas["i"]),
+            "x": float(meas["x"]),
+            "f": float(meas["f"]),
+        }
         if self.state is None:
             self.state = self._law.init(FLOAT_OPS, self._cfg, m)
         r = {"x": float(ref["x"]), "dx": float(ref["dx"]), "ddx": float(ref["ddx"])}
         self.state, u = self._law.step(FLOAT_OPS, self._cfg, self.state, m, r)
-        return float(u)
+        return u if u == u else 0.0  # u != u: NaN
 
 
 def _meas(meas: Mapping) -> dict:

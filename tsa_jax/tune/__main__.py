@@ -115,6 +115,9 @@ def main(argv=None) -> int:
     if args.amplitude_mm is not None:
         reference["amplitude_m"] = args.amplitude_mm * 1e-3
     effects = {k: values[k] for k in ("mu_s", "tau_c") if values.get(k)}
+    source = f"tuned from {args.params}"
+    if "truth" in doc:
+        source += " (a synthetic rig's truth file, used as if it were fitted parameters)"
     t0 = time.perf_counter()
     try:
         problem = _problem.build(
@@ -130,7 +133,7 @@ def main(argv=None) -> int:
             max_rev=args.max_rev,
             reference=reference,
             noise=not args.no_noise,
-            notes=f"tuned from {args.params}",
+            notes=source,
         )
     except ValueError as e:
         p.error(str(e))

@@ -244,6 +244,7 @@ def build(
         for k in ("k_i", "k_p", "k_d"):
             space[k] = (0.1 * doc["gains"][k], 10.0 * doc["gains"][k])
     dt = 1.0 / rate_hz
+    substeps = max(1, int(round(PLANT_RATE_HZ * dt)))
     lim = doc["limits"]
     info = {
         "reference": ref_info or {},
@@ -264,12 +265,13 @@ def build(
         noise=jnp.asarray(noise_arr, dtype),
         quanta=jnp.asarray([c.quantum for c in chans], dtype),
         dt=dt,
-        substeps=max(1, int(round(PLANT_RATE_HZ * dt))),
+        substeps=substeps,
         limits=(lim["supply_v"], lim["theta_min_rad"], lim["theta_max_rad"], lim["i_max_A"]),
         space=space,
         weights={**WEIGHTS, **(weights or {})},
         info=info,
         dtype=dtype,
+        unroll=substeps > 1,  # unrolled substeps vectorise better in wide batches
     )
 
 
