@@ -164,6 +164,7 @@ def main():
         "duration_s": DURATION,
         "dtype": "float32",
         "simulated": "closed loops of the simulator (tsa_jax), no rig",
+        "load_average_at_start": os.getloadavg(),
     }
     print(f"devices: {ndev} x {res['platform']}; {n} gain sets x {DURATION:g} s")
     main_run = batch_run("arc", 1000.0, n, chunk)
@@ -192,6 +193,7 @@ def main():
         s = numpy_step_times(kind)
         res[f"numpy_step_{kind}"] = s
         print(f"NumPy {kind:8s} step: median {s['median_us']:.1f} us, p99 {s['p99_us']:.1f} us")
+    res["load_average_at_end"] = os.getloadavg()
     res["targets_met"] = {
         "1e4 x 12 s at 1 kHz <= 30 s": (not args.quick) and main_run["wall_s"] <= 30.0,
         "NumPy ARC step median <= 20 us": res["numpy_step_arc"]["median_us"] <= 20.0,

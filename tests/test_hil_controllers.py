@@ -14,7 +14,7 @@ import pytest
 from tsa_jax.control import design as D
 from tsa_jax.control import from_document, references, simulate
 from tsa_jax.control import scenario as S
-from tsa_jax.hil.controllers import load_controller
+from tsa_jax.hil.controllers import Controller, load_controller
 
 
 def test_importing_the_runtime_controllers_does_not_import_jax():
@@ -57,18 +57,20 @@ def test_numpy_runtime_matches_jax_over_a_closed_loop(kind, rate):
     )
     meas, u_jax = np.asarray(cl.meas), np.asarray(cl.u)
     assert np.ptp(u_jax) > 1.0  # a real manoeuvre, not a constant voltage
-    ctrl = load_controller(json.loads(json.dumps(doc)))  # through JSON, as the runtime reads it
-    ctrl.reset(dict(zip(("theta", "i", "x", "f"), meas[0], strict=True)))
-    u_np = np.array(
-        [
-            ctrl.step(
-                {"t": k * sc.dt, "theta": m[0], "i": m[1], "x": m[2], "f": m[3]},
-                {"x": r[0], "dx": r[1], "ddx": r[2]},
-            )
-            for k, (m, r) in enumerate(zip(meas, ref, strict=True))
-        ]
-    )
-    assert np.abs(u_np - u_jax).max() <= 1e-9
+    doc = json.loads(json.dumps(doc))  # through JSON, as the runtime reads it
+    for fast in (True, False):  # the ARC's written-out float step, and the shared law on floats
+        ctrl = Controller(doc, fast=fast)
+        ctrl.reset(dict(zip(("theta", "i", "x", "f"), meas[0], strict=True)))
+        u_np = np.array(
+            [
+                ctrl.step(
+                    {"t": k * sc.dt, "theta": m[0], "i": m[1], "x": m[2], "f": m[3]},
+                    {"x": r[0], "dx": r[1], "ddx": r[2]},
+                )
+                for k, (m, r) in enumerate(zip(meas, ref, strict=True))
+            ]
+        )
+        assert np.abs(u_np - u_jax).max() <= 1e-9, fast
 
 
 def test_runtime_interface(tmp_path):

@@ -101,6 +101,7 @@ def test_tune_help_exits_0():
         (["--params", str(EXAMPLE), "-o", "x.json", "--rate", "0"], "--rate"),
         (["--params", str(EXAMPLE), "-o", "x.json", "--candidates", "0"], "--candidates"),
         (["--params", str(EXAMPLE)], "required"),
+        (["--params", str(EXAMPLE), "-o", "x.json", "--amplitude-mm", "400"], "safe twist range allows"),
     ],
 )
 def test_tune_usage_errors_exit_2_with_one_line(argv, message, capsys):

@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from .._rigconfig import RigConfig
-from . import _law_arc, _law_arc_seed, _law_lqr
+from . import _arc_fast, _law_arc, _law_arc_seed, _law_lqr
 from ._law_ops import FLOAT_OPS
 
 SCHEMA = "tsa-controller/1"
@@ -162,16 +162,18 @@ class Controller:
 
     `kind`, `rate_hz` and `limits` (SI, the keys of `LIMIT_KEYS`) come from
     the document; `state` is the law's state (estimates, filters), `None`
-    until `reset`.
+    until `reset`. The corrected ARC steps through its written-out float
+    version (`_arc_fast`) unless `fast=False` (the shared law on floats).
     """
 
-    def __init__(self, doc: dict):
+    def __init__(self, doc: dict, fast: bool = True):
         self.doc = check_document(doc)
         self.kind: str = doc["kind"]
         self.rate_hz: float = float(doc["rate_hz"])
         self.limits: dict = {k: float(doc["limits"][k]) for k in LIMIT_KEYS}
         self._law = LAWS[self.kind]
         self._cfg = config(doc)
+        self._fast = _arc_fast.pack(self._cfg) if (fast and self.kind == "arc") else None
         self.state = None
 
     def reset(self, meas: Mapping) -> None:
@@ -192,7 +194,10 @@ class Controller:
         if self.state is None:
             self.state = self._law.init(FLOAT_OPS, self._cfg, m)
         r = {"x": float(ref["x"]), "dx": float(ref["dx"]), "ddx": float(ref["ddx"])}
-        self.state, u = self._law.step(FLOAT_OPS, self._cfg, self.state, m, r)
+        if self._fast is not None:
+            self.state, u = _arc_fast.step(self._fast, self.state, m, r)
+        else:
+            self.state, u = self._law.step(FLOAT_OPS, self._cfg, self.state, m, r)
         return u if u == u else 0.0  # u != u: NaN
 
 

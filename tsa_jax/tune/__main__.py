@@ -146,6 +146,13 @@ def main(argv=None) -> int:
             f"{ri['duration_s']:g} s; {args.plants} plants, {args.candidates} gain sets",
             file=sys.stderr,
         )
+        th_hi = problem.doc["limits"]["theta_max_rad"]
+        if not ff["twist_range_rad"][1] <= th_hi:
+            print(
+                f"warning: the reference needs {ff['twist_range_rad'][1]:.0f} rad of twist, beyond the safe "
+                f"{th_hi:.0f} rad; choose a smaller --amplitude-mm",
+                file=sys.stderr,
+            )
         if ff["peak_voltage_V"] > 0.9 * rig.supply_v:
             print(
                 f"warning: the reference asks for {ff['peak_voltage_V']:.1f} V of a {rig.supply_v:g} V "

@@ -82,10 +82,7 @@ def default_reference(
     """Reference over `duration_s` (default: one period) at the control rate:
     a sinusoid (or trapezoid) from rest spanning `fraction` of the stroke
     between the rest twist and the twist limit, unless `amplitude_m` is given."""
-    grid = np.linspace(0.0, 0.3 * rig.string_length_m, 3000)
-    sm = _design.static_map(values, rig, grid)
-    ok = np.isfinite(sm["theta"]) & (sm["theta"] <= theta_max) & (sm["theta"] > 0)
-    stroke = float(grid[ok].max()) if ok.any() else 0.0
+    stroke = available_stroke(values, rig, theta_max)
     if amplitude_m is None:
         amplitude_m = fraction * stroke / 2.0
     n = int(round((duration_s or period_s) * rate_hz))
@@ -104,6 +101,15 @@ def default_reference(
         "duration_s": n / rate_hz,
         "stroke_available_m": stroke,
     }
+
+
+def available_stroke(values: dict, rig: RigConfig, theta_max: float) -> float:
+    """Largest load position [m] above the rest position (x = 0) that the
+    static map reaches without twisting beyond `theta_max`."""
+    grid = np.linspace(0.0, 0.3 * rig.string_length_m, 3000)
+    sm = _design.static_map(values, rig, grid)
+    ok = np.isfinite(sm["theta"]) & (sm["theta"] <= theta_max) & (sm["theta"] > 0)
+    return float(grid[ok].max()) if ok.any() else 0.0
 
 
 def sample_values(
@@ -209,6 +215,12 @@ def build(
     th_lo, th_hi = _design.twist_range(rig, values["r"], theta_rest, max_rev)
     if ref is None:
         ref, ref_info = default_reference(values, rig, theta_rest, th_hi, rate_hz, **(reference or {}))
+    stroke = available_stroke(values, rig, th_hi)
+    if not (np.all(np.isfinite(ref)) and ref[:, 0].max() <= stroke and ref[:, 0].min() >= -1e-9):
+        raise ValueError(
+            f"the reference spans {1e3 * ref[:, 0].min():.1f} to {1e3 * ref[:, 0].max():.1f} mm, but the "
+            f"safe twist range allows 0 to {1e3 * stroke:.1f} mm above the rest position"
+        )
     doc = _design.design(
         kind,
         values,
