@@ -25,8 +25,11 @@ Changes, each needed to run (shared/seed/NOTES.md numbers in brackets):
 4. Bounds: Table 3's belong to the seed's rig (and imply kN loads); they are
    derived from the identified parameters instead [7].
 5. Digital rate: `I_d'` is the sampled difference; the robust voltage gain
-   `(W1 theta1_m)^2 / eps1` is capped at `gcap` (the sampled current loop is
-   unstable once `K1 + gain > R`) [8].
+   `g = (W1 theta1_m)^2 / eps1` is capped at `gcap = 0.9 (2 R_min) - K1`: with
+   the current settling within a sample, `i <- ((R_hat - K1 - g) i + ...) / R`,
+   stable only for `K1 + g < R_hat + R`. Without the cap, the small `eps1` the
+   seed allows ("arbitrarily small") makes the loop chatter between the supply
+   rails (seed rig, eps1 = 0.1: 37 mm error instead of 9 mm) [8].
 6. `e'` needs the load velocity: an alpha-beta filter on the linear encoder.
 """
 

@@ -36,7 +36,7 @@ LAWS = {"arc": _law_arc, "arc_seed": _law_arc_seed, "lqr": _law_lqr}
 KINDS = tuple(LAWS)
 LIMIT_KEYS = ("supply_v", "theta_min_rad", "theta_max_rad", "f_max_N", "i_max_A")
 MODEL_KEYS = ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s")
-GCAP_FRACTION = 0.9  # e2 gain cap: K1 + g2 <= 0.9 R_min (sampled current loop)
+GCAP_FRACTION = 0.9  # e2 gain cap at 90 % of the sampled current loop's stability bound
 THETA_FLOOR = 1.0  # rad: the transmission model is evaluated at twist >= 1 rad
 
 
@@ -146,7 +146,11 @@ def with_gains(o, kind: str, base: dict, gains: Mapping) -> dict:
     if kind in ("arc", "arc_seed"):
         c["a_gamma"] = tuple(gains["gamma"] * s for s in base["a_scale"])
         c["a2_gamma"] = tuple(gains["gamma1"] * s for s in base["a2_scale"])
-        c["gcap"] = o.maximum(GCAP_FRACTION * base["a2_lo"][0] - gains["K1"], 0.0)
+        # stability of the sampled current loop: K1 + g < R for the corrected law
+        # (e2 <- -(K1 + g) e2 / R), K1 + g < R_hat + R for the seed's (whose
+        # voltage uses the measured current: i <- ((R_hat - K1 - g) i + ...) / R)
+        bound = base["a2_lo"][0] * (2.0 if kind == "arc_seed" else 1.0)
+        c["gcap"] = o.maximum(GCAP_FRACTION * bound - gains["K1"], 0.0)
     return c
 
 
