@@ -137,9 +137,7 @@ def plots(traces: dict, outdir: Path):
         ax[0].plot(t, 1e3 * sc.ref[:, 0], "k--", lw=1, label="reference")
         for name in ("arc", "arc_tuned"):
             ax[0].plot(t, 1e3 * np.asarray(traces[shape][name][0].y)[:, 3], lw=1, label=LABELS[name])
-            ax[1].plot(
-                t, 1e3 * (np.asarray(traces[shape][name][0].y)[:, 3] - sc.ref[:, 0]), lw=1, label=LABELS[name]
-            )
+            ax[1].plot(t, 1e3 * (np.asarray(traces[shape][name][0].y)[:, 3] - sc.ref[:, 0]), lw=1, label=LABELS[name])
         ax[0].set_ylabel("load position x [mm]")
         ax[1].set_ylabel("tracking error [mm]")
         ax[1].set_xlabel("t [s]")
@@ -217,10 +215,7 @@ def main() -> int:
             cases[case][shape] = res
             if case == "nominal":
                 traces[shape] = tr
-            print(
-                f"{case:18s} {shape:9s} "
-                + "  ".join(f"{k} {v['max_error_mm']:7.3f} mm" for k, v in res.items())
-            )
+            print(f"{case:18s} {shape:9s} " + "  ".join(f"{k} {v['max_error_mm']:7.3f} mm" for k, v in res.items()))
     plots(traces, args.outdir)
     robustness_plot(cases, args.outdir)
 
@@ -245,10 +240,7 @@ def main() -> int:
         "LQR degrades under +-30 % parameter error (worst vs nominal, sine)": worst["lqr"]["sine"]
         > nom["lqr"]["max_error_mm"],
         "twist inside the safe range in every run of the corrected ARC": all(
-            cases[c][s][k]["twist_inside_safe_range"]
-            for c in cases
-            for s in SHAPES
-            for k in ("arc", "arc_tuned")
+            cases[c][s][k]["twist_inside_safe_range"] for c in cases for s in SHAPES for k in ("arc", "arc_tuned")
         ),
     }
     sc, model, _ = S.seed_case("nominal", "sine", RATE, 1)

@@ -35,9 +35,7 @@ def _example(rate):
     return sc, truth, ref
 
 
-@pytest.mark.parametrize(
-    ("kind", "rate"), [("arc", 100.0), ("arc_seed", 100.0), ("lqr", 100.0), ("arc", 1000.0)]
-)
+@pytest.mark.parametrize(("kind", "rate"), [("arc", 100.0), ("arc_seed", 100.0), ("lqr", 100.0), ("arc", 1000.0)])
 def test_numpy_runtime_matches_jax_over_a_closed_loop(kind, rate):
     """float64 closed loop with the JAX controller (example rig, quantised and
     noisy sensors); the NumPy controller, fed the same measurements, returns

@@ -84,9 +84,7 @@ def test_tune_writes_a_controller_the_numpy_runtime_loads(tmp_path, capsys):
 
 
 def _cli(argv):
-    return subprocess.run(
-        [sys.executable, "-m", "tsa_jax.tune", *argv], capture_output=True, text=True, timeout=300
-    )
+    return subprocess.run([sys.executable, "-m", "tsa_jax.tune", *argv], capture_output=True, text=True, timeout=300)
 
 
 def test_tune_help_exits_0():

@@ -104,17 +104,25 @@ class NumpyTSA:
         lag = (i_ss1 - i_ss) / h * (P["L_a"] / P["R"])
         return (theta + h * omega_n, omega_n, i_ss1 - lag + (i - i_ss + lag) * E, x + h * v_n, v_n)
 
+    @staticmethod
+    def to_internal(y, h):
+        """Physical state -> the integrator's (positions half a substep ahead)."""
+        theta, omega, i, x, v = y
+        return (theta + 0.5 * h * omega, omega, i, x + 0.5 * h * v, v)
+
+    @staticmethod
+    def to_physical(z, h):
+        theta, omega, i, x, v = z
+        return (theta - 0.5 * h * omega, omega, i, x - 0.5 * h * v, v)
+
     def advance(self, y, u, dt, substeps: int, consts=None):
-        """Physical state after one sample interval (positions staggered half a
-        substep ahead inside, as in `TSAPlant.to_internal`)."""
+        """Physical state after one sample interval (as `tsa_jax.advance`)."""
         h = dt / substeps
         consts = self.prepare(h) if consts is None else consts
-        theta, omega, i, x, v = y
-        y = (theta + 0.5 * h * omega, omega, i, x + 0.5 * h * v, v)
+        z = self.to_internal(y, h)
         for _ in range(substeps):
-            y = self.substep(y, u, h, consts)
-        theta, omega, i, x, v = y
-        return (theta - 0.5 * h * omega, omega, i, x - 0.5 * h * v, v)
+            z = self.substep(z, u, h, consts)
+        return self.to_physical(z, h)
 
     def output(self, y):
         """(theta, i + i_off, x, F_z), no sensor delay."""

@@ -68,7 +68,7 @@ class RigModel:
         self.values = vals
         self.plant = NumpyTSA.from_rig(vals, rig)
         x0 = self._rest_x(theta0)
-        self.y = (theta0, 0.0, 0.0, x0, 0.0)
+        self._state = (theta0, 0.0, 0.0, x0, 0.0)  # integrator's state; at rest = physical
         self.t = 0.0
         self.u = 0.0
         self._consts = self.plant.prepare(self.h)
@@ -106,9 +106,14 @@ class RigModel:
         """Integrate to the last substep boundary not after `t` [s]."""
         n = int((t - self.t) / self.h + 1e-9)
         for _ in range(n):
-            self.y = tuple(float(c) for c in self.plant.substep(self.y, self.u, self.h, self._consts))
+            self._state = tuple(float(c) for c in self.plant.substep(self._state, self.u, self.h, self._consts))
             self.t += self.h
             self._record()
+
+    @property
+    def y(self) -> tuple:
+        """Physical state now (the integrator carries positions half a substep ahead)."""
+        return tuple(float(c) for c in self.plant.to_physical(self._state, self.h))
 
     def _record(self) -> None:
         if self.delay <= 0:

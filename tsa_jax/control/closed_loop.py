@@ -65,9 +65,7 @@ def _sense(plant, params, y, noise_k, quanta):
     return {"theta": out[0], "i": out[1], "x": out[2], "f": out[3]}
 
 
-def _loop(
-    controller: Controller, plant, params, y0, ref, dt, substeps, quanta, noise, record, unroll, limits
-):
+def _loop(controller: Controller, plant, params, y0, ref, dt, substeps, quanta, noise, record, unroll, limits):
     dtype = jnp.result_type(y0[0]) if isinstance(y0, tuple) else jnp.result_type(y0)
     y0 = tuple(jnp.asarray(c, dtype) for c in y0)
     ref = jnp.asarray(ref, dtype)

@@ -200,9 +200,7 @@ def design(
     ref = np.asarray(ref, float)
     dt_ref = 1.0 / rate_hz
     v = dict(values)
-    sig = {
-        k: rel_sigma(k, v, stderr, default_sigma) for k in ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s")
-    }
+    sig = {k: rel_sigma(k, v, stderr, default_sigma) for k in ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s")}
     if (stderr or {}).get("L_a") is None:
         sig["L_a"] = None  # not identifiable from 100 Hz data: wide bounds below
     fr = {k: factor_range(s, n_sigma) for k, s in sig.items() if s is not None}

@@ -73,9 +73,7 @@ def design(h_op, K_t, J, R_a, dt, e_max=1e-3, de_max=0.01, z_max=1e-3, u_max=1.0
     of weights broadcast to a batch)."""
     b0 = np.asarray(h_op * K_t / (J * R_a), float)
     A, B = discrete_model(b0, dt)
-    e_max, de_max, z_max, u_max = np.broadcast_arrays(
-        *(np.asarray(a, float) for a in (e_max, de_max, z_max, u_max))
-    )
+    e_max, de_max, z_max, u_max = np.broadcast_arrays(*(np.asarray(a, float) for a in (e_max, de_max, z_max, u_max)))
     shape = np.broadcast_shapes(b0.shape, e_max.shape)
     A, B = np.broadcast_to(A, shape + (3, 3)), np.broadcast_to(B, shape + (3, 1))
     Q = np.zeros(shape + (3, 3))

@@ -92,16 +92,13 @@ def seed_case(
     rig = seed_rig()
     ref = seed_reference(shape, rate_hz, periods)
     theta0 = SEED_PRETWIST_REV * TWO_PI
-    sc = make(
-        rig, {**SEED_VALUES, **overrides}, ref, rate_hz, theta0, limits=(), noise_seed=noise_seed, dtype=dtype
-    )
+    sc = make(rig, {**SEED_VALUES, **overrides}, ref, rate_hz, theta0, limits=(), noise_seed=noise_seed, dtype=dtype)
     truth = sc.values
     theta_rest = float(sc.y0[0])
     lo, hi = twist_range(rig, truth["r"], theta_rest, SEED_MAX_REV)
     sc = dataclasses.replace(sc, limits=(rig.supply_v, lo, hi, 1.5))
     model = {
-        k: truth[k] * factors.get(k, 1.0)
-        for k in ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v")
+        k: truth[k] * factors.get(k, 1.0) for k in ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v")
     }
     model["p0"] = rest_length(model, rig, theta_rest)
     return sc, model, sigma

@@ -114,9 +114,7 @@ def step(o, c, s: ArcState, m, ref):
         I_a = I_a + w_k * a_k
     h = robust_bound(o, W, c["a_range"], c["delta"])
     I_d = o.clip(I_a + c["K"] * Z + robust_term(h, Z, c["eps"]), -c["i_max"], c["i_max"])
-    a = project(
-        o, s.a, [g_k * w_k * Z for g_k, w_k in zip(c["a_gamma"], W, strict=True)], c["a_lo"], c["a_hi"], dt
-    )
+    a = project(o, s.a, [g_k * w_k * Z for g_k, w_k in zip(c["a_gamma"], W, strict=True)], c["a_lo"], c["a_hi"], dt)
 
     # step 2: voltage; e2 is the error of the current the last voltage produced
     e2 = m["i"] - s.I_d

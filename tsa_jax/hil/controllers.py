@@ -122,9 +122,7 @@ def base_config(doc) -> dict:
         if names:
             c[f"{prefix}_lo"] = tuple(float(doc["bounds"][k][0]) for k in names)
             c[f"{prefix}_hi"] = tuple(float(doc["bounds"][k][1]) for k in names)
-            c[f"{prefix}_range"] = tuple(
-                b - a for a, b in zip(c[f"{prefix}_lo"], c[f"{prefix}_hi"], strict=True)
-            )
+            c[f"{prefix}_range"] = tuple(b - a for a, b in zip(c[f"{prefix}_lo"], c[f"{prefix}_hi"], strict=True))
             key0 = "a0" if prefix == "a" else "a2_0"
             c[key0] = tuple(float(doc["initial"][k]) for k in names)
             c[f"{prefix}_scale"] = tuple(float(doc["adapt_scale"][k]) for k in names)

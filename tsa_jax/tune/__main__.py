@@ -24,36 +24,20 @@ KINDS = ("arc", "arc_seed", "lqr")
 
 def parser() -> Parser:
     p = Parser(prog="python -m tsa_jax.tune", description=__doc__.split("\n\n", 1)[1])
-    p.add_argument(
-        "--params", required=True, type=Path, help="identified parameters (tsa-params/1 with a rig block)"
-    )
-    p.add_argument(
-        "-o", "--output", required=True, type=Path, help="controller file to write (tsa-controller/1)"
-    )
+    p.add_argument("--params", required=True, type=Path, help="identified parameters (tsa-params/1 with a rig block)")
+    p.add_argument("-o", "--output", required=True, type=Path, help="controller file to write (tsa-controller/1)")
     p.add_argument("--kind", default="arc", choices=KINDS, help="controller (default arc: the corrected ARC)")
     p.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 1 to 1000 (default 100)")
-    p.add_argument(
-        "--shape", default="sine", choices=("sine", "trapezoid"), help="reference shape (default sine)"
-    )
-    p.add_argument(
-        "--amplitude-mm", type=float, help="reference amplitude (default: 30 %% of the safe stroke)"
-    )
+    p.add_argument("--shape", default="sine", choices=("sine", "trapezoid"), help="reference shape (default sine)")
+    p.add_argument("--amplitude-mm", type=float, help="reference amplitude (default: 30 %% of the safe stroke)")
     p.add_argument("--period", type=float, default=12.0, help="reference period in s (default 12)")
     p.add_argument("--duration", type=float, help="closed-loop duration in s (default: one period)")
-    p.add_argument(
-        "--candidates", type=int, default=512, help="gain sets in the batched search (default 512)"
-    )
+    p.add_argument("--candidates", type=int, default=512, help="gain sets in the batched search (default 512)")
     p.add_argument("--plants", type=int, default=8, help="plants sampled from the uncertainty (default 8)")
-    p.add_argument(
-        "--steps", type=int, default=40, help="gradient steps per refined gain set (default 40; 0: none)"
-    )
+    p.add_argument("--steps", type=int, default=40, help="gradient steps per refined gain set (default 40; 0: none)")
     p.add_argument("--top-k", type=int, default=3, help="gain sets refined by gradient (default 3)")
-    p.add_argument(
-        "--sigma", type=float, default=0.1, help="relative spread where stderr is null (default 0.1)"
-    )
-    p.add_argument(
-        "--max-rev", type=float, default=35.0, help="upper end of the safe twist in rev (default 35)"
-    )
+    p.add_argument("--sigma", type=float, default=0.1, help="relative spread where stderr is null (default 0.1)")
+    p.add_argument("--max-rev", type=float, default=35.0, help="upper end of the safe twist in rev (default 35)")
     p.add_argument("--seed", type=int, default=0, help="random seed (candidates, plants, sensor noise)")
     p.add_argument("--devices", type=int, default=0, help="CPU devices to shard over (default: JAX's own)")
     p.add_argument("--no-noise", action="store_true", help="quantised sensors without noise")
@@ -99,9 +83,7 @@ def main(argv=None) -> int:
         p.error(f"{args.params}: needs a 'rig' block (the log sidecar's rig) to design a controller")
     values = doc["values"]
     missing = [
-        k
-        for k in ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v", "p0")
-        if k not in values
+        k for k in ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v", "p0") if k not in values
     ]
     if missing:
         p.error(f"{args.params}: 'params' lacks {', '.join(missing)}")

@@ -112,9 +112,7 @@ def available_stroke(values: dict, rig: RigConfig, theta_max: float) -> float:
     return float(grid[ok].max()) if ok.any() else 0.0
 
 
-def sample_values(
-    values: dict, stderr: dict | None, n: int, seed: int, default_sigma: float, clip: float = 2.5
-):
+def sample_values(values: dict, stderr: dict | None, n: int, seed: int, default_sigma: float, clip: float = 2.5):
     """`n` parameter sets: the identified one first, then log-normal draws with
     each parameter's relative standard error (or `default_sigma`), truncated at
     `clip` sigma. Returns the list and the relative sigmas used."""

@@ -63,9 +63,7 @@ def _aggregate(J: np.ndarray) -> np.ndarray:
     return 0.5 * (J.mean(axis=-1) + J.max(axis=-1))
 
 
-def evaluate_gain_sets(
-    problem: Problem, gains: dict, chunk: int = 1024, progress: bool = True, evaluator=None
-):
+def evaluate_gain_sets(problem: Problem, gains: dict, chunk: int = 1024, progress: bool = True, evaluator=None):
     """Objective (n, plants) and metrics (name -> (n, plants)) of every gain set
     against every plant."""
     n = len(next(iter(gains.values())))
@@ -89,9 +87,7 @@ def evaluate_gain_sets(
         keep = min(chunk, total - start)
         J[start : start + keep] = j[:keep]
         for f in dataclasses.fields(m):
-            metrics.setdefault(f.name, np.empty(total))[start : start + keep] = np.asarray(
-                getattr(m, f.name)
-            )[:keep]
+            metrics.setdefault(f.name, np.empty(total))[start : start + keep] = np.asarray(getattr(m, f.name))[:keep]
         if bar:
             done = (start + keep) // M
             Jd = J[: done * M].reshape(done, M)
@@ -100,9 +96,7 @@ def evaluate_gain_sets(
     return J.reshape(n, M), {k: v.reshape(n, M) for k, v in metrics.items()}
 
 
-def refine(
-    problem: Problem, start: dict, steps: int = 40, lr: float = 0.05, progress: bool = True, label: str = ""
-):
+def refine(problem: Problem, start: dict, steps: int = 40, lr: float = 0.05, progress: bool = True, label: str = ""):
     """Adam on log-gains from `start`, gradient of the smooth objective averaged
     (L1 and L4) over the plants. Returns the last gain set and the loss history."""
     names = problem.names
@@ -150,10 +144,7 @@ def tune(
     score = _aggregate(np.where(np.isfinite(J), J, np.inf))
     search_s = time.perf_counter() - t0
     order = np.argsort(score)
-    pool = [
-        ({k: float(v[i]) for k, v in cands.items()}, float(score[i]), "search" if i else "default")
-        for i in order
-    ]
+    pool = [({k: float(v[i]) for k, v in cands.items()}, float(score[i]), "search" if i else "default") for i in order]
     default_score = float(score[0])
     best_gains, best_score, source = pool[0]
     t1 = time.perf_counter()
@@ -164,9 +155,7 @@ def tune(
         for k, (g0, s0, _) in enumerate(starts):
             g1, hist = refine(problem, g0, steps, lr, progress, f"{k + 1}/{len(starts)}")
             ends.append(g1)
-            refined.append(
-                {"start_score": s0, "smooth_loss": [hist[0], hist[-1]] if hist else [], "steps": steps}
-            )
+            refined.append({"start_score": s0, "smooth_loss": [hist[0], hist[-1]] if hist else [], "steps": steps})
         if ends:
             stacked = {k: np.array([g[k] for g in ends]) for k in problem.names}
             Je, _ = evaluate_gain_sets(problem, stacked, chunk, False, evaluator)
