@@ -16,10 +16,10 @@ demo: $(STAMP)
 	$(PY) -m identification diagnose examples/example.csv -o demo_out/report.json --plots demo_out
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -n 2 -m ""
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m ""
 
 bench: $(STAMP)
 	$(PY) experiments/bench_sim.py

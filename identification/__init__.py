@@ -5,6 +5,7 @@ generic over `FitModel`s; `TSAFitModel` is the built-in rig.
 """
 
 from ._data import LogData, Windows, cut_windows
+from ._diagnose import diagnose_log
 from ._fit import FitOptions, FitResult, Problem, fit, residuals, simulate_windows
 from ._fitlogs import BASELINE_FREE, fit_logs, params_document, start_values
 from ._idim import equation_error_estimates
@@ -25,6 +26,7 @@ __all__ = [
     "Uncertainty",
     "Windows",
     "cut_windows",
+    "diagnose_log",
     "equation_error_estimates",
     "fit",
     "fit_k_tau",

@@ -15,9 +15,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
-from ._fit import Problem, residuals
+from ._fit import Problem, lm_init, lm_steps, residuals
 
 
 def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dict[str, bool]) -> dict[str, float]:
@@ -74,17 +73,23 @@ def _sensitivities(problem: Problem, y, masks, units):
 
 
 @eqx.filter_jit
-def _solve_masks(problem: Problem, masks, y0s, rtol: float, atol: float, max_steps: int):
-    """One Levenberg-Marquardt solve per mask, vmapped: one compilation for all."""
-
+def _init_masks(problem: Problem, masks, y0s, rtol: float):
     def one(mask, y0):
-        p = eqx.tree_at(lambda q: q.mask, problem, mask)
-        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)  # y0 = (z, None): nuisances held
-        sol = optx.least_squares(residuals, solver, y0, args=p, max_steps=max_steps, throw=False)
-        r = residuals(sol.value, p)
-        return sol.value, jnp.sum(r * r)
+        return lm_init(eqx.tree_at(lambda q: q.mask, problem, mask), y0, rtol, rtol)
 
     return jax.vmap(one, in_axes=(0, (0, None)))(masks, y0s)
+
+
+@eqx.filter_jit
+def _step_masks(problem: Problem, masks, ys, states, rtol: float, n_steps: int):
+    """`n_steps` Levenberg-Marquardt steps per mask, vmapped: one compilation for all."""
+
+    def one(mask, y, state):
+        p = eqx.tree_at(lambda q: q.mask, problem, mask)
+        y, state, ssq, _ = lm_steps(p, y, state, rtol, rtol, n_steps)
+        return y, state, ssq
+
+    return jax.vmap(one, in_axes=(0, (0, None), 0))(masks, ys, states)
 
 
 def fit_masks(
@@ -92,18 +97,27 @@ def fit_masks(
 ):
     """Fit the global parameters of every mask from its start `z0s` (one row per
     mask), the window nuisances held at `nu` (those of the model the candidates
-    extend: seven times fewer columns in each Jacobian), in chunks, until no
-    candidate's sum of squares improves by more than `rtol` over a chunk."""
+    extend: seven times fewer columns in each Jacobian), in chunks that carry the
+    solver's state, until no candidate's sum of squares improves by more than
+    `rtol` over a chunk."""
     masks = jnp.asarray(masks)
     problem = eqx.tree_at(lambda q: q.nu_fixed, problem, nu)
-    y, before, steps = (z0s, None), None, 0
+    y = (z0s, None)  # nuisances held: problem.nu_fixed
+    states = _init_masks(problem, masks, y, rtol)
+    before, steps = None, 0
+    stalled = np.zeros(masks.shape[0], int)
     while steps < max_steps:
-        y, ssq = _solve_masks(problem, masks, y, rtol, rtol, chunk)
+        y, states, ssq = _step_masks(problem, masks, y, states, rtol, chunk)
         ssq = np.asarray(ssq)
         steps += chunk
         if report:
             report(steps, ssq)
-        if before is not None and np.all(before - ssq <= rtol * ssq):
-            break
+        if before is not None:
+            # settled: moved by less than rtol, or no trial accepted twice running
+            # (a chunk of rejections alone only means the trust region is shrinking)
+            moved = before != ssq
+            stalled = np.where(moved, 0, stalled + 1)
+            if np.all((moved & (before - ssq <= rtol * ssq)) | (stalled >= 2)):
+                break
         before = ssq
     return y[0], ssq

@@ -95,14 +95,27 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
         centres = w[:K] if g.startswith("load") else w[K + 1 : 2 * K + 1]
         width = w[K] if g.startswith("load") else w[2 * K + 1]
         profile = (np.exp(-0.5 * ((grid[:, None] - centres) / width) ** 2) * wk).sum(axis=1)
-        peak = float(np.max(np.abs(profile)))
-        active = np.abs(profile) > 0.3 * peak if peak > 0 else np.zeros_like(grid, bool)
+        # A constant part is what the baseline's own terms (f_c, the spring's
+        # preload) trade against: where it acts is read off the profile less its
+        # median, as the contiguous stretch around its extreme above half of it.
+        rel = profile - np.median(profile)
+        j = int(np.argmax(np.abs(rel)))
+        peak = float(abs(rel[j]))
+        active = np.zeros_like(grid, bool)
+        if peak > 0:
+            above = (np.abs(rel) > 0.5 * peak) & (np.sign(rel) == np.sign(rel[j]))
+            lo = hi = j
+            while lo > 0 and above[lo - 1]:
+                lo -= 1
+            while hi < grid.size - 1 and above[hi + 1]:
+                hi += 1
+            active[lo : hi + 1] = True
         out[g] = {
             "peak": peak,
             "unit": "N" if g.startswith("load") else "N m",
             "variable": "x" if g.startswith("load") else "theta",
             "active_range": [float(grid[active].min()), float(grid[active].max())] if active.any() else None,
-            "sign": float(np.sign(profile[np.argmax(np.abs(profile))])) if peak > 0 else 0.0,
+            "sign": float(np.sign(rel[j])) if peak > 0 else 0.0,
             "profile": profile,
             "grid": grid,
         }

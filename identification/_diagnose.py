@@ -28,21 +28,25 @@ from tsa_jax._effects import EFFECTS, effect_to_public
 
 from . import _locate as L
 from ._candidates import fit_masks, score_test
-from ._correction import FeatureLibrary, describe, library_specs, weight_names
+from ._correction import GROUPS, FeatureLibrary, describe, library_specs, weight_names
 from ._fit import DEFAULT_OPTIONS, FitOptions, Problem, build_problem, fit, initial_point, simulate_windows, values_of
 from ._fitlogs import BASELINE_FREE, models_for, start_values
 from ._tsa import TSAFitModel
 
 SCHEMA = "tsa-diagnosis/1"
 EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
-# Acceptance thresholds on the relative improvement of the noise-normalised
-# validation sum of squares, calibrated on effect-free synthetic logs by
-# experiments/calibrate_diagnose.py (see its JSON): a catalogue effect, and the
-# learned correction (many more parameters, so a higher bar). A residual
-# pattern counts as structure above STRUCTURE_Z.
-ACCEPT_REL = 0.03
-CORRECTION_REL = 0.10
-STRUCTURE_Z = 8.0
+# Acceptance thresholds, calibrated on effect-free synthetic logs by
+# experiments/calibrate_diagnose.py (12 random rigs, 60 s; its JSON in
+# experiments/results/): there the best candidate improved the validation loss
+# by at most 0.02 %, the learned correction (forced) by at most 0.01 %, and the
+# strongest residual pattern left had z = 2.8. A catalogue effect must improve
+# the validation loss (relative) by ACCEPT_REL, the learned correction (many more
+# parameters) by CORRECTION_REL; the correction is tried when a pattern with
+# |z| > STRUCTURE_Z remains.
+ACCEPT_REL = 0.01
+CORRECTION_REL = 0.05
+STRUCTURE_Z = 4.0
+REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
 REPORT_Z = 5.0
 
 
@@ -131,8 +135,10 @@ def diagnose_log(
     progress: bool = True,
     options: FitOptions = DEFAULT_OPTIONS,
     allow_correction: bool = True,
+    force_correction: bool = False,
 ) -> dict:
-    """The `tsa-diagnosis/1` report of one log (a dict)."""
+    """The `tsa-diagnosis/1` report of one log (a dict). `force_correction` fits
+    the learned correction even without structure left (threshold calibration)."""
     t_start = time.perf_counter()
     timing = {}
     say = (lambda *a: print(*a, flush=True)) if progress else (lambda *a: None)
@@ -154,7 +160,12 @@ def diagnose_log(
     base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
     train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma)
-    loc = lambda y: _locate(train, st_t, y, val, st_v, n, log.t, states, sigma_noise, dt)  # noqa: E731
+
+    def loc(y, effects=()):
+        m = jnp.asarray(_mask(train, effects))
+        tr, va = (eqx.tree_at(lambda q: q.mask, p, m) for p in (train, val))
+        return _locate(tr, st_t, y, va, st_v, n, log.t, states, sigma_noise, dt)
+
     y_base = base.solution
     stages = {(): Stage((), y_base, base.values, _validation(val, y_base[0], mask0))}
     t1 = time.perf_counter()
@@ -181,18 +192,18 @@ def diagnose_log(
     timing["candidates_s"] = time.perf_counter() - t2
     findings, accepted = [], ()
     gains = {e: _gain(stages[()].val, singles[(e,)].val) for e in effects}
-    best = max(effects, key=lambda e: gains[e])
+    # The screening fits held the window nuisances: refit the leading candidates
+    # in full (the baseline's compiled solver) and judge them on that.
+    ranked = sorted(effects, key=lambda e: -gains[e])
+    leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > ACCEPT_REL and _moved(singles[(e,)].values, e)]
+    for e in leaders:
+        singles[(e,)] = _refit(models, datas, free, singles[(e,)], (e,), train, val, opts, n_train)
+        gains[e] = _gain(stages[()].val, singles[(e,)].val)
+    good = [e for e in leaders if gains[e] > ACCEPT_REL and _moved(singles[(e,)].values, e)]
+    if good:
+        accepted = (max(good, key=lambda e: gains[e]),)
     for e in sorted(effects, key=lambda e: -gains[e]):
-        st = singles[(e,)]
-        ok = e == best and gains[e] > ACCEPT_REL and _moved(st.values, e)
-        if ok:
-            # the screening fit held the window nuisances: refit the accepted
-            # model in full (same compiled solver as the baseline)
-            st = _refit(models, datas, free, st, (e,), train, val, opts, n_train)
-            singles[(e,)] = st
-            gains[e] = _gain(stages[()].val, st.val)
-            accepted = (e,)
-        findings.append(_finding(e, st, gains[e], scores[e], ok, stages[()]))
+        findings.append(_finding(e, singles[(e,)], gains[e], scores[e], (e,) == accepted, stages[()]))
     stages.update(singles)
     # forward selection of a second effect
     if accepted:
@@ -220,9 +231,9 @@ def diagnose_log(
     # 4. off-catalogue: structure left in the final model's residuals?
     correction = None
     t4 = time.perf_counter()
-    _, left_series, left_patterns = loc(final.y)
+    _, left_series, left_patterns = loc(final.y, accepted)
     strongest = max((abs(p.z) for p in left_patterns), default=0.0)
-    if allow_correction and strongest > STRUCTURE_Z:
+    if allow_correction and (strongest > STRUCTURE_Z or force_correction):
         say(f"structured residual remains (z = {strongest:.1f}): fitting a learned correction")
         correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, states, dt, say)
         if correction is not None and correction["gain"] > CORRECTION_REL:
@@ -252,24 +263,35 @@ def diagnose_log(
     )
     timing["total_s"] = time.perf_counter() - t_start
     report["timing_s"] = timing
+    report["statistics"] = {
+        "structure_z_baseline": max((abs(p.z) for p in patterns), default=0.0),
+        "structure_z_final": strongest,
+        "strongest_final_pattern": left_patterns[0].where + f" ({left_patterns[0].channel})" if left_patterns else None,
+        "best_gain": max(gains.values()),
+        "correction_gain": correction["gain"] if correction is not None else None,
+        "thresholds": {"accept": ACCEPT_REL, "correction": CORRECTION_REL, "structure_z": STRUCTURE_Z},
+    }
     if plots:
-        from ._plots_diagnose import plot_diagnosis
+        from ._plots_diagnose import plot_correction, plot_diagnosis
 
-        plot_diagnosis(
-            plots,
-            log,
-            states,
-            residual_series,
-            left_series if not accepted else None,
-            stages,
-            accepted,
-            located,
-            gains,
-            final_corr,
-            correction,
-            train,
-            val,
-        )
+        after = left_series
+        if final_corr:
+            st_t, st_v = final_corr["starts"]
+            after = _series(
+                final_corr["train"],
+                st_t,
+                (final_corr["z"], final_corr["nu"]),
+                final_corr["val_problem"],
+                st_v,
+                final_corr["z"],
+                n,
+            )
+        report["plots"] = [
+            str(p)
+            for p in plot_diagnosis(plots, log, states, residual_series, after, located, findings, ACCEPT_REL, report)
+        ]
+        if correction is not None:
+            report["plots"].append(str(plot_correction(plots, correction)))
     return report
 
 
@@ -304,14 +326,22 @@ def _gain(before: dict, after: dict) -> float:
 
 
 def _moved(values: dict, effect: str) -> bool:
-    """The fitted effect is not stuck at zero (a bound) or negligible: at least a
-    hundredth of its parameter's typical scale (`ParamSpec.scale`)."""
+    """The fitted effect is physical and not negligible: inside its parameter's
+    bounds (a dead band, a delay, Coulomb friction... are not negative) and at
+    least a hundredth of its typical scale (`ParamSpec.scale`)."""
+    for n in EFFECTS[effect].internal:
+        s = T.SPECS[n]
+        if not s.lower <= values[n] <= s.upper:
+            return False
     return any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
 
 
 def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):
+    """Residual patterns of the training span (there each window's initial state
+    is estimated with the fit, so a residual is the model's, not the state
+    estimate's); the series covers the whole log (validation: predicted)."""
     series = _series(train, st_t, y, val, st_v, y[0], n)
-    ok = np.all(np.isfinite(series), axis=1)
+    ok = np.all(np.isfinite(series), axis=1) & (np.arange(n) < st_v[0])
     res = {c: series[ok, k] for k, c in enumerate(L.CHANNELS)}
     st = {k: v[ok] for k, v in states.items()}
     taus = {c: L.correlation_time(e) for c, e in res.items()}
@@ -399,27 +429,22 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
     z0 = initial_point(train, values)[0]
     report = (lambda s, q: say(f"correction: {s} steps")) if say else None
-    z1, _ = fit_masks(train, mask[None], z0[None], final.y[1], report=report)
-    vals1 = {k: float(v) for k, v in values_of(eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask)), z1[0]).items()}
-    # sequential thresholding: drop the feature groups that carry little, refit
-    desc = describe(lib, vals1, xr, tr)
-    peaks = {g: d["peak"] for g, d in desc.items()}
-    scale = {"load_static": sigma[0][3], "load_friction": sigma[0][3], "shaft_static": 1e-4, "shaft_friction": 1e-4}
-    rel = {g: peaks[g] / scale[g] for g in peaks}
-    keep = {g: rel[g] > 0.5 and rel[g] > 0.2 * max(rel.values()) for g in peaks}
-    if not any(keep.values()):
-        keep[max(rel, key=rel.get)] = True
-    mask2 = mask.copy()
-    z_start = np.asarray(z1[0]).copy()
-    for j, w in enumerate(wn):
-        if not keep[w.rstrip("0123456789")]:
-            mask2[len(free) + j] = 0.0
-            z_start[len(free) + j] = 0.0
-    z2, _ = fit_masks(train, mask2[None], jnp.asarray(z_start)[None], final.y[1], report=report)
+    # One candidate per feature group (load or shaft; static or friction-like),
+    # fitted together in one vmapped call; the group that predicts the
+    # validation span best is the description (which balance, which variables).
+    group_of = [w.rstrip("0123456789") for w in wn]
+    masks = np.stack(
+        [np.concatenate([mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in GROUPS]
+    )
+    zs, _ = fit_masks(train, masks, jnp.stack([z0] * len(GROUPS)), final.y[1], report=report)
+    vals_g = [_validation(val, zs[k], masks[k]) for k in range(len(GROUPS))]
+    gains = [_gain(final.val, v_) for v_ in vals_g]
+    best = int(np.argmax(gains))
+    mask2, v = masks[best], vals_g[best]
     p2 = eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask2))
-    vals2 = {k: float(v) for k, v in values_of(p2, z2[0]).items()}
-    v = _validation(val, z2[0], mask2)
+    vals2 = {k: float(v_) for k, v_ in values_of(p2, zs[best]).items()}
     desc = describe(lib, vals2, xr, tr)
+    keep = {g: g == GROUPS[best] for g in desc}
     return {
         "val": v,
         "gain": _gain(final.val, v),
@@ -431,8 +456,9 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         "mask": mask2,
         "train": train,
         "val_problem": val,
-        "z": z2[0],
+        "z": zs[best],
         "nu": final.y[1],
+        "group_gains": dict(zip(GROUPS, gains, strict=True)),
         "starts": (st_t, st_v),
     }
 
@@ -544,6 +570,7 @@ def _report(
             "improvement": correction["gain"],
             "val_loss": correction["val"]["val_loss"],
             "val_nrmse": correction["val"]["val_nrmse"],
+            "group_improvements": correction["group_gains"],
             "description": words,
             **detail,
         }
@@ -603,7 +630,7 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
         parts.append(
             f"No catalogue effect explains the rest; a learned correction inside the physics does: {words} "
             f"(suggests: {', '.join(correction_summary(correction)[1]['mechanism'])}). It cuts the "
-            f"validation sum of squares by {100 * correction['gain']:.0f} %."
+            f"validation loss by {100 * correction['gain']:.0f} %."
         )
     if not accepted and not final_corr:
         best = max(findings, key=lambda f: f["improvement"]) if findings else None

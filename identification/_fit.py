@@ -82,7 +82,10 @@ def _to_value(z, coord):
         return scale * jnp.exp(z)
     if transform == "logit":
         return lo + (hi - lo) / (1.0 + jnp.exp(-z))
-    return jnp.clip(scale * z, lo, hi)
+    # Linear coordinates are not clipped to their bounds: an effect starts at
+    # zero, often its lower bound, where a clip would have no derivative (and the
+    # fit could never leave it). Bounds are checked on the result instead.
+    return scale * z
 
 
 def _to_coord(value, coord):
@@ -136,43 +139,77 @@ def residuals(y, problem: Problem):
     return jnp.concatenate([r, problem.prior * problem.mask * z])
 
 
-_PROGRESS: list[Progress | None] = [None]
+def _with_aux(y, problem: Problem):
+    return residuals(y, problem), None
 
 
-def _report(**kw):
-    step = kw["num_steps"][1]
-    loss = kw["loss_last_accepted_step"][1]
-    jax.debug.callback(lambda s, l: _PROGRESS[0] and _PROGRESS[0].update(s, l), step, loss, ordered=True)
+def _lm(rtol: float, atol: float):
+    return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+
+
+def _lm_state(problem: Problem, y, rtol: float, atol: float):
+    f_struct = jax.eval_shape(lambda yy: residuals(yy, problem), y)
+    state = _lm(rtol, atol).init(_with_aux, y, problem, {}, f_struct, None, frozenset())
+    return eqx.partition(state, eqx.is_array)
 
 
 @eqx.filter_jit
-def _solve(problem: Problem, y0, rtol: float, atol: float, max_steps: int):
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, verbose=_report)
-    sol = optx.least_squares(residuals, solver, y0, args=problem, max_steps=max_steps, throw=False)
-    r = residuals(sol.value, problem)
-    return sol.value, jnp.sum(r * r), sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+def lm_init(problem: Problem, y, rtol: float, atol: float):
+    """Levenberg-Marquardt state at `y`, its array part (to be advanced by `lm_steps`)."""
+    return _lm_state(problem, y, rtol, atol)[0]
+
+
+@eqx.filter_jit
+def lm_steps(problem: Problem, y, state, rtol: float, atol: float, n_steps: int):
+    """`n_steps` Levenberg-Marquardt steps from `(y, state)` (none once optimistix's
+    own test says converged); returns the last accepted point, the state, its sum
+    of squares and whether optimistix terminated. The state (trust-region radius,
+    pending trial point) carries over between calls: restarting the solver every
+    chunk would throw its radius away and, on a hard start, reject every step.
+    Only its arrays cross the call; the static part (traced functions) is rebuilt."""
+    solver = _lm(rtol, atol)
+    static = _lm_state(problem, y, rtol, atol)[1]
+    full = lambda dyn: eqx.combine(dyn, static)  # noqa: E731
+
+    def body(_, carry):
+        y, dyn = carry
+        done, _ = solver.terminate(_with_aux, y, problem, {}, full(dyn), frozenset())
+
+        def advance():
+            y2, state2, _ = solver.step(_with_aux, y, problem, {}, full(dyn), frozenset())
+            return y2, eqx.partition(state2, eqx.is_array)[0]
+
+        return jax.lax.cond(done, lambda: (y, dyn), advance)
+
+    y, state = jax.lax.fori_loop(0, n_steps, body, (y, state))
+    done, _ = solver.terminate(_with_aux, y, problem, {}, full(state), frozenset())
+    r = residuals(y, problem)
+    return y, state, jnp.sum(r * r), done
 
 
 def _minimise(problem: Problem, y, options: FitOptions, progress: Progress):
-    """Levenberg-Marquardt in chunks of `CHUNK` steps, stopping when a chunk
-    improves the sum of squares by less than `options.rtol` relative (optimistix's
-    own test also asks every coordinate to settle, which flat directions, such as
-    an unidentifiable L_a, never do)."""
-    before = float(_sum_squares(problem, y))
-    steps, ok = 0, False
-    _PROGRESS[0] = progress
-    try:
-        while steps < options.max_steps:
-            progress.offset = steps
-            y, ssq, n, ok = _solve(problem, y, options.rtol, options.atol, CHUNK)
-            steps += int(n)
-            ssq = float(ssq)
-            if bool(ok) or before - ssq <= options.rtol * ssq:
-                ok = True
-                break
-            before = ssq
-    finally:
-        _PROGRESS[0] = None
+    """Levenberg-Marquardt in compiled chunks of `CHUNK` steps, stopping when a
+    chunk that moved improves the sum of squares by less than `options.rtol`
+    relative (optimistix's own test also asks every coordinate to settle, which
+    flat directions, such as an unidentifiable L_a, never do). A chunk that did
+    not move at all (every trial rejected while the trust region shrinks) does
+    not end the fit, twice in a row does."""
+    ssq = float(_sum_squares(problem, y))
+    state = lm_init(problem, y, options.rtol, options.atol)
+    steps, ok, stalled = 0, False, 0
+    while steps < options.max_steps:
+        before = ssq
+        y, state, ssq, done = lm_steps(problem, y, state, options.rtol, options.atol, CHUNK)
+        steps += CHUNK
+        ssq = float(ssq)
+        progress.update(steps - 1, ssq)
+        if bool(done):
+            ok = True
+            break
+        stalled = stalled + 1 if ssq == before else 0
+        if stalled >= 2 or (stalled == 0 and before - ssq <= options.rtol * ssq):
+            ok = True
+            break
     return y, ssq, steps, bool(ok)
 
 

@@ -77,6 +77,23 @@ def _regions(states: dict, v_eps: float = 2e-3, w_eps: float = 1.0):
                     {var: [float(edges[j]), float(edges[j + 1])]},
                 )
             )
+    # where along the stroke, by direction: a friction that depends on position
+    # shows with opposite signs rising and falling, and cancels in a plain bin
+    for var, words, unit, k in (("x", "load position", "mm", 1e3), ("theta", "twist", "rad", 1.0)):
+        a = states[var]
+        edges = np.quantile(a, [0, 1 / 3, 2 / 3, 1])
+        for j, part in enumerate(("low", "middle", "high")):
+            m = (a >= edges[j]) & (a <= edges[j + 1])
+            for d, (dwords, dm) in enumerate((("rises", v > v_eps), ("falls", v < -v_eps))):
+                lo_v, hi_v = (v_eps, float(v.max())) if d == 0 else (float(v.min()), -v_eps)
+                out.append(
+                    (
+                        var,
+                        f"the load {dwords} at {words} {k * edges[j]:.3g}-{k * edges[j + 1]:.3g} {unit} ({part} third)",
+                        m & dm,
+                        {var: [float(edges[j]), float(edges[j + 1])], "v": [lo_v, hi_v]},
+                    )
+                )
     au = np.abs(states["u"])
     small = au < np.quantile(au, 0.2)
     out.append(

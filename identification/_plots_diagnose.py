@@ -53,8 +53,9 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     for ax, c in zip(axes[:, 0], chans, strict=True):
         j = L.CHANNELS.index(c)
         k_c, unit_c = SCALE[c]
+        train = log.t <= report["split"]["train"][1]
         for series, name, color in ((before, "baseline", "C3"), (after, "final model", "C0")):
-            ok = np.isfinite(series[:, j])
+            ok = np.isfinite(series[:, j]) & train
             xs, ys = states[var][ok] * k_s, series[ok, j] * k_c
             ax.plot(xs, ys, ".", ms=1.0, color=color, alpha=0.25)
             cx, cy = _binned(xs, ys)
@@ -63,7 +64,7 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
         ax.set_xlabel(f"{label} [{unit_s}]")
         ax.set_ylabel(f"{L.NAMES[c]} residual [{unit_c}]")
         ax.legend(fontsize=8)
-    fig.suptitle("measured - predicted, against the state where the mismatch lives")
+    fig.suptitle("measured - predicted (training span), against the state where the mismatch lives")
     fig.tight_layout()
     paths.append(directory / "residuals_vs_state.png")
     fig.savefig(paths[-1], dpi=110)

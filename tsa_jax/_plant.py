@@ -288,15 +288,17 @@ def _smooth_positive(x, c):
 def hermite_delay(y, ydot, s, dt):
     """`y(t_k - s dt)` on a uniform grid from samples `y` and derivatives `ydot`
     (shape `(N,)`), by cubic Hermite interpolation; `y[0]` at rest before the
-    first sample. `0 <= s < N`."""
+    first sample. `-1 <= s < N` (a negative s reads ahead, up to a sample)."""
     n = y.shape[0]
     m = jnp.floor(s)
     tau = 1.0 - (s - m)  # position inside [t_a, t_b], 1 at t_b
     # Shifting by m samples is a dynamic slice of the channel padded with its
     # initial value (a contiguous copy; a gather is several times slower).
     yd = ydot * dt
-    y_pad = jnp.concatenate([jnp.full((n + 1,), y[0], y.dtype), y])
-    d_pad = jnp.concatenate([jnp.zeros((n + 1,), yd.dtype), yd])
+    # padded with the rest state before the log and the last sample after it,
+    # so that a small negative s (a lead, as a fit may try) stays continuous
+    y_pad = jnp.concatenate([jnp.full((n + 1,), y[0], y.dtype), y, jnp.full((2,), y[-1], y.dtype)])
+    d_pad = jnp.concatenate([jnp.zeros((n + 1,), yd.dtype), yd, jnp.zeros((2,), yd.dtype)])
     start = n + 1 - m.astype(jnp.int32)
     b = jax.lax.dynamic_slice_in_dim(y_pad, start, n)
     bd = jax.lax.dynamic_slice_in_dim(d_pad, start, n)

@@ -1,0 +1,200 @@
+"""Blind benchmark of `diagnose`: logs drawn at run time, the truth kept from it.
+
+    python experiments/blind_benchmark.py [--per-effect 4] [--controls 6] [--hidden 2] [--duration 60] [-o PATH]
+
+Seeds come from fresh OS entropy (recorded in the JSON so a run can be
+repeated), so no log here was seen during development. Each case is a random
+rig (experiments/scenarios.py) with one catalogue effect at a size spread from
+barely detectable to large (stratified on a log scale), an effect-free control,
+or one of two mechanisms outside the catalogue (a sticky stretch of the guide, a
+cable that pulls the load down above some height). `diagnose` sees only the
+log. Reported: the confusion matrix, top-1 accuracy per effect at moderate sizes
+(upper two thirds of the log range), false acceptance on controls, the median
+validation-loss reduction when an effect is present, the detection limit per
+effect (smallest size from which every larger one was named), and for the
+off-catalogue cases whether the mismatch was located (channel, region) and
+improved >= 30 % by the learned correction. Synthetic rigs, not real ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+import scenarios  # noqa: E402
+
+from identification._diagnose import diagnose_log  # noqa: E402
+from tsa_jax._effects import EFFECT_NAMES  # noqa: E402
+from tsa_jax.synth import generate  # noqa: E402
+
+
+def run_case(kind, rng, fraction=None, duration=60.0):
+    rig, values = scenarios.random_rig(rng)
+    seed = int(rng.integers(1 << 31))
+    truth = {"kind": kind}
+    hidden = None
+    if kind in EFFECT_NAMES:
+        size = scenarios.effect_size(rng, kind, fraction)
+        values.update(scenarios.effect_values(kind, size, values, rng))
+        truth.update(size=size, fraction=fraction)
+    elif kind in ("sticky", "cable"):
+        hidden = scenarios.hidden_mechanism(kind, rng)
+        truth.update(hidden[2])
+    log, _ = generate(scenarios.config(rig, values, seed, duration=duration, hidden=hidden))
+    t0 = time.perf_counter()
+    rep = diagnose_log(log, f"{kind}.csv", progress=False)
+    wall = time.perf_counter() - t0
+    accepted = rep["final"]["effects"]
+    out = {
+        "truth": truth,
+        "accepted": accepted,
+        "top1": accepted[0] if accepted else "none",
+        "baseline_val_loss": rep["baseline"]["val_loss"],
+        "final_val_loss": rep["final"]["val_loss"],
+        "reduction": 1 - rep["final"]["val_loss"] / rep["baseline"]["val_loss"],
+        "mismatch": rep["mismatch"][:2],
+        "wall_s": wall,
+        "summary": rep["summary"],
+    }
+    if "correction" in rep:
+        c = rep["correction"]
+        out["correction"] = {
+            "accepted": c["accepted"],
+            "improvement": c["improvement"],
+            "groups": {g: d["region"] for g, d in c["groups"].items()},
+            "mechanism": c["mechanism"],
+        }
+    return out
+
+
+def _accepted_any(case) -> bool:
+    """An effect or the learned correction was accepted."""
+    return bool(case["accepted"]) or bool(case.get("correction", {}).get("accepted"))
+
+
+def located_off_catalogue(case) -> bool:
+    """The correction acts on the load, where the hidden mechanism is."""
+    t, c = case["truth"], case.get("correction")
+    if not c or not c["accepted"]:
+        return False
+    want = "load_friction" if t["kind"] == "sticky" else "load_static"
+    if want not in c["groups"]:
+        return False
+    lo, hi = c["groups"][want]["x"]
+    if t["kind"] == "sticky":
+        return lo < t["hi"] and hi > t["lo"]
+    return hi > t["x_h"]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--per-effect", type=int, default=4)
+    p.add_argument("--controls", type=int, default=6)
+    p.add_argument("--hidden", type=int, default=2, help="cases per off-catalogue mechanism")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds per log (100 Hz)")
+    p.add_argument("--entropy", type=int, help="repeat a run (default: fresh OS entropy)")
+    p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "blind_benchmark.json")
+    args = p.parse_args(argv)
+    ss = np.random.SeedSequence(args.entropy)
+    rng = np.random.default_rng(ss)
+    plan = [(e, (k + 0.5) / args.per_effect) for e in EFFECT_NAMES for k in range(args.per_effect)]
+    plan += [("control", None)] * args.controls + [(h, None) for h in ("sticky", "cable") for _ in range(args.hidden)]
+    order = rng.permutation(len(plan))
+    cases = []
+    t0 = time.perf_counter()
+    for j, idx in enumerate(order):
+        kind, frac = plan[idx]
+        case = run_case(kind, np.random.default_rng(rng.integers(1 << 63)), frac, args.duration)
+        cases.append(case)
+        tag = f"{case['truth'].get('size', ''):.3g}" if "size" in case["truth"] else ""
+        print(
+            f"[{j + 1}/{len(plan)}] {kind} {tag} -> {case['top1']} "
+            f"(val loss -{100 * case['reduction']:.0f} %, {case['wall_s']:.0f} s)",
+            flush=True,
+        )
+    labels = list(EFFECT_NAMES) + ["none"]
+    truths = list(EFFECT_NAMES) + ["control"]
+    confusion = {t: {lab: 0 for lab in labels} for t in truths}
+    for c in cases:
+        k = c["truth"]["kind"]
+        if k in confusion:
+            confusion[k][c["top1"] if c["top1"] in labels else "none"] += 1
+    per_effect = {}
+    for e in EFFECT_NAMES:
+        mine = sorted((c for c in cases if c["truth"]["kind"] == e), key=lambda c: c["truth"]["size"])
+        moderate = [c for c in mine if c["truth"]["fraction"] >= 1 / 3]
+        found = [c["top1"] == e for c in mine]
+        limit = None
+        for k in range(len(mine)):
+            if all(found[k:]):
+                limit = mine[k]["truth"]["size"]
+                break
+        per_effect[e] = {
+            "cases": len(mine),
+            "top1_all": float(np.mean(found)) if mine else None,
+            "top1_moderate": float(np.mean([c["top1"] == e for c in moderate])) if moderate else None,
+            "detection_limit": limit,
+            "unit": scenarios.SIZES[e][3],
+            "param": scenarios.SIZES[e][0],
+            "sizes": [c["truth"]["size"] for c in mine],
+            "named": [c["top1"] for c in mine],
+        }
+    controls = [c for c in cases if c["truth"]["kind"] == "control"]
+    with_effect = [c for c in cases if c["truth"]["kind"] in EFFECT_NAMES]
+    hidden = [c for c in cases if c["truth"]["kind"] in ("sticky", "cable")]
+    results = {
+        "entropy": ss.entropy,
+        "cases": cases,
+        "confusion": confusion,
+        "per_effect": per_effect,
+        "false_acceptance_controls": float(np.mean([_accepted_any(c) for c in controls])) if controls else None,
+        "median_val_loss_reduction_with_effect": float(np.median([c["reduction"] for c in with_effect])),
+        "off_catalogue": [
+            {
+                "kind": c["truth"]["kind"],
+                "located": located_off_catalogue(c),
+                "improvement": c.get("correction", {}).get("improvement"),
+                "improved_30": (c.get("correction", {}).get("improvement") or 0) >= 0.3,
+                "truth": c["truth"],
+                "correction": c.get("correction"),
+            }
+            for c in hidden
+        ],
+        "wall_s": time.perf_counter() - t0,
+        "duration_s": args.duration,
+        "wall_per_case_s": {
+            "median": float(np.median([c["wall_s"] for c in cases])),
+            "max": float(np.max([c["wall_s"] for c in cases])),
+        },
+        "note": "synthetic rigs and logs (tsa_jax.synth); seeds from fresh entropy",
+    }
+    print("\nconfusion (rows: truth, columns: top-1 named):")
+    print(f"{'':22s}" + "".join(f"{lab[:6]:>7s}" for lab in labels))
+    for t in truths:
+        print(f"{t:22s}" + "".join(f"{confusion[t][lab]:7d}" for lab in labels))
+    print("\nper effect: top-1 (moderate sizes), detection limit")
+    for e, d in per_effect.items():
+        lim = "-" if d["detection_limit"] is None else f"{d['detection_limit']:.3g} {d['unit']}"
+        print(f"  {e:22s} {d['top1_moderate']!s:>5s}  limit {lim}")
+    print(f"false acceptance on controls: {results['false_acceptance_controls']}")
+    print(f"median validation-loss reduction with an effect: {results['median_val_loss_reduction_with_effect']:.2f}")
+    for o in results["off_catalogue"]:
+        print(f"off-catalogue {o['kind']}: located {o['located']}, improvement {o['improvement']}")
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

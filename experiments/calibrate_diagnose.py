@@ -1,0 +1,92 @@
+"""Calibrate the diagnosis' acceptance thresholds on effect-free synthetic logs.
+
+    python experiments/calibrate_diagnose.py [--logs 12] [-o PATH]
+
+Random rigs (experiments/scenarios.py) with nothing missing from the baseline;
+for each: the best candidate's validation-loss improvement, the strongest
+residual pattern left after the catalogue stage, and the improvement of the
+learned correction (forced to run). Noise alone produced these; the thresholds
+in identification/_diagnose.py sit above them (printed as suggestions). Seeds
+5000.. are used here only; the blind benchmark draws its own at run time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+import scenarios  # noqa: E402
+
+from identification._diagnose import diagnose_log  # noqa: E402
+from tsa_jax.synth import generate  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--logs", type=int, default=12)
+    p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "calibrate_diagnose.json")
+    args = p.parse_args(argv)
+    rows = []
+    t0 = time.perf_counter()
+    for k in range(args.logs):
+        rng = np.random.default_rng(5000 + k)
+        rig, values = scenarios.random_rig(rng)
+        log, _ = generate(scenarios.config(rig, values, seed=5000 + k))
+        rep = diagnose_log(log, f"control-{k}", progress=False, force_correction=True)
+        st = rep["statistics"]
+        rows.append(
+            {
+                "seed": 5000 + k,
+                "best_gain": st["best_gain"],
+                "best": max(rep["findings"], key=lambda f: f["improvement"])["effect"],
+                "structure_z_baseline": st["structure_z_baseline"],
+                "structure_z_final": st["structure_z_final"],
+                "pattern": st["strongest_final_pattern"],
+                "correction_gain": st["correction_gain"],
+                "accepted": rep["final"]["effects"],
+                "wall_s": rep["timing_s"]["total_s"],
+            }
+        )
+        r = rows[-1]
+        print(
+            f"control {k + 1}/{args.logs}: best {r['best']} {100 * r['best_gain']:+.2f} %, structure z "
+            f"{r['structure_z_final']:.1f} ({r['pattern']}), correction {100 * (r['correction_gain'] or 0):+.2f} %, "
+            f"{r['wall_s']:.0f} s",
+            flush=True,
+        )
+    g = np.array([r["best_gain"] for r in rows])
+    z = np.array([r["structure_z_final"] for r in rows])
+    c = np.array([r["correction_gain"] for r in rows if r["correction_gain"] is not None])
+    suggest = {
+        "accept": float(max(1.5 * g.max(), 0.01)),
+        "structure_z": float(1.25 * z.max()),
+        "correction": float(max(1.5 * c.max(), 0.05)) if c.size else None,
+    }
+    out = {
+        "logs": rows,
+        "max_best_gain": float(g.max()),
+        "max_structure_z": float(z.max()),
+        "max_correction_gain": float(c.max()) if c.size else None,
+        "suggested_thresholds": suggest,
+        "wall_s": time.perf_counter() - t0,
+        "note": "effect-free synthetic logs (tsa_jax.synth), random rigs, seeds 5000..",
+    }
+    print(json.dumps({k: v for k, v in out.items() if k != "logs"}, indent=2))
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

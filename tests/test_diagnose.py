@@ -1,0 +1,129 @@
+"""Diagnose: each catalogue effect is named on a small synthetic case, a control
+accepts nothing, an off-catalogue mechanism is located and corrected, and the
+report keeps the tsa-diagnosis/1 contract."""
+
+import json
+import math
+
+import pytest
+
+from identification._diagnose import diagnose_log
+from tsa_jax import RigConfig
+from tsa_jax._effects import effects_from_public
+from tsa_jax.synth import SynthConfig, generate
+from tsa_jax.synth._hidden import StickySpot
+
+# One worker runs them all, so the compiled diagnosis is reused (see Makefile: --dist loadgroup).
+pytestmark = pytest.mark.xdist_group("diagnose")
+RIG = RigConfig(spring_k_n_per_m=600.0, spring_free_x_m=-0.01)
+DURATION = 30.0
+CASES = {
+    "asymmetric_friction": {"f_up": 0.5, "f_down": 0.1},
+    "strand_friction": {"mu_s": 0.3},
+    "motor_coulomb": {"tau_c": 0.008},
+    "deadzone": {"u_dz": 0.8},
+    "sensor_delay": {"d": 0.03},
+    "current_offset": {"i_off": 0.05},
+    "radius_growth": {"rho": 0.006},
+    "nonlinear_stiffness": {"kappa": 5000.0},
+}
+# The string's stiffening only shows against a stiff spring (on the 600 N/m rig
+# the string stretches a few encoder steps); and there the fit trades kappa
+# against k_s, so only its order of magnitude is asserted (a measured limit).
+RIGS = {"nonlinear_stiffness": RigConfig(spring_k_n_per_m=4000.0, spring_free_x_m=-0.01)}
+SIZE_REL = {"nonlinear_stiffness": 0.95}
+_CACHE = {}
+
+
+def _diagnose(name, **cfg):
+    if name not in _CACHE:
+        log, truth = generate(SynthConfig(rig=RIGS.get(name, RIG), duration_s=DURATION, **cfg))
+        _CACHE[name] = (diagnose_log(log, f"{name}.csv", progress=False), truth)
+    return _CACHE[name]
+
+
+@pytest.mark.parametrize("effect", list(CASES))
+def test_each_catalogue_effect_is_named(effect):
+    report, truth = _diagnose(effect, seed=11, values=effects_from_public({effect: CASES[effect]}))
+    assert report["final"]["effects"][:1] == [effect], report["summary"]
+    first = next(f for f in report["findings"] if f["accepted"])
+    assert first["effect"] == effect and first["improvement"] > 0.02
+    for k, v in CASES[effect].items():  # the size found is the size put in
+        rel = SIZE_REL.get(effect, 0.35)
+        assert first["params"][k] == pytest.approx(v, rel=rel, abs=0.02 * abs(v) + 1e-9), (k, first["params"])
+    assert report["final"]["val_loss"] < report["baseline"]["val_loss"]
+    if effect != "nonlinear_stiffness":  # there no single region stands out of the noise
+        assert report["mismatch"], "the mismatch is located"
+
+
+def test_control_accepts_nothing():
+    report, _ = _diagnose("control", seed=12)
+    assert report["final"]["effects"] == []
+    assert not any(f["accepted"] for f in report["findings"])
+    assert "correction" not in report["final"]
+    assert "No missing physics" in report["summary"] or "No catalogue effect" in report["summary"]
+
+
+def test_off_catalogue_mismatch_is_located_and_corrected():
+    spot = StickySpot(lo=0.006, hi=0.012)
+    report, _ = _diagnose(
+        "sticky", seed=13, hidden=spot, hidden_weights=(0.7,), hidden_info={"kind": "sticky", "f": 0.7}
+    )
+    m = report["mismatch"][0]
+    assert m["channel"] == "f"
+    corr = report["correction"]
+    assert corr["accepted"] and corr["improvement"] > 0.3
+    friction = corr["groups"].get("load_friction")
+    assert friction is not None, corr["description"]
+    lo, hi = friction["region"]["x"]
+    assert lo < 0.012 and hi > 0.006  # where it acts overlaps the sticky stretch
+    assert "guide" in " ".join(corr["mechanism"])
+    assert report["final"]["val_loss"] < 0.7 * report["baseline"]["val_loss"]
+
+
+def _check(obj, shape, where="report"):
+    """A small structural validator for the tsa-diagnosis/1 contract."""
+    if isinstance(shape, dict):
+        assert isinstance(obj, dict), where
+        for k, sub in shape.items():
+            assert k in obj, f"{where}.{k} missing"
+            _check(obj[k], sub, f"{where}.{k}")
+    elif isinstance(shape, list):
+        assert isinstance(obj, list), where
+        for j, item in enumerate(obj):
+            _check(item, shape[0], f"{where}[{j}]")
+    elif shape is float:
+        assert isinstance(obj, (int, float)) and math.isfinite(obj), where
+    else:
+        assert isinstance(obj, shape), (where, type(obj))
+
+
+NRMSE = {"theta": float, "i": float, "x": float, "f": float}
+SCHEMA = {
+    "schema": str, "log": str,
+    "split": {"train": [float], "validation": [float]},
+    "baseline": {"params": dict, "val_nrmse": NRMSE, "val_loss": float},
+    "mismatch": [{"channel": str, "where": str, "intervals_s": [[float]], "state_region": dict, "share": float}],
+    "findings": [{"effect": str, "params": dict, "val_loss": float, "accepted": bool, "evidence": str}],
+    "final": {"effects": [str], "params": dict, "val_nrmse": NRMSE, "val_loss": float},
+    "summary": str,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", ["asymmetric_friction", "control"])
+def test_report_follows_the_schema(case, tmp_path):
+    report, _ = _diagnose(
+        case,
+        seed=11 if case != "control" else 12,
+        values=effects_from_public({case: CASES[case]}) if case in CASES else {},
+    )
+    back = json.loads(json.dumps(report))  # JSON-serialisable as written
+    _check(back, SCHEMA)
+    assert back["schema"] == "tsa-diagnosis/1"
+    assert back["split"]["train"][1] < back["split"]["validation"][0]
+    for m in back["mismatch"]:
+        assert m["channel"] in ("theta", "i", "x", "f") and 0 <= m["share"] <= 1
+    for f in back["findings"]:
+        assert f["effect"] in CASES
+    nr = back["baseline"]["val_nrmse"]
+    assert back["baseline"]["val_loss"] == pytest.approx(sum(v * v for v in nr.values()) / 4)
