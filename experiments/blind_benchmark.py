@@ -110,6 +110,7 @@ def main(argv=None):
     plan = [(e, (k + 0.5) / args.per_effect) for e in EFFECT_NAMES for k in range(args.per_effect)]
     plan += [("control", None)] * args.controls + [(h, None) for h in ("sticky", "cable") for _ in range(args.hidden)]
     order = rng.permutation(len(plan))
+    print(f"entropy {ss.entropy} (repeat with --entropy)", flush=True)
     cases = []
     t0 = time.perf_counter()
     for j, idx in enumerate(order):
@@ -122,6 +123,18 @@ def main(argv=None):
             f"(val loss -{100 * case['reduction']:.0f} %, {case['wall_s']:.0f} s)",
             flush=True,
         )
+        # every case is kept as it ends (a long run that dies loses nothing),
+        # and each rig's compiled functions are dropped (memory grows otherwise)
+        results = summarise(cases, ss, args, time.perf_counter() - t0, complete=j + 1 == len(plan))
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(json.dumps(results, indent=2, default=float) + "\n")
+        jax.clear_caches()
+    report(results)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def summarise(cases, ss, args, wall, complete):
     labels = list(EFFECT_NAMES) + ["none"]
     truths = list(EFFECT_NAMES) + ["control"]
     confusion = {t: {lab: 0 for lab in labels} for t in truths}
@@ -158,7 +171,9 @@ def main(argv=None):
         "confusion": confusion,
         "per_effect": per_effect,
         "false_acceptance_controls": float(np.mean([_accepted_any(c) for c in controls])) if controls else None,
-        "median_val_loss_reduction_with_effect": float(np.median([c["reduction"] for c in with_effect])),
+        "median_val_loss_reduction_with_effect": (
+            float(np.median([c["reduction"] for c in with_effect])) if with_effect else None
+        ),
         "off_catalogue": [
             {
                 "kind": c["truth"]["kind"],
@@ -170,7 +185,8 @@ def main(argv=None):
             }
             for c in hidden
         ],
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall,
+        "complete": complete,
         "duration_s": args.duration,
         "wall_per_case_s": {
             "median": float(np.median([c["wall_s"] for c in cases])),
@@ -178,6 +194,13 @@ def main(argv=None):
         },
         "note": "synthetic rigs and logs (tsa_jax.synth); seeds from fresh entropy",
     }
+    return results
+
+
+def report(results):
+    confusion, per_effect = results["confusion"], results["per_effect"]
+    labels = list(EFFECT_NAMES) + ["none"]
+    truths = list(EFFECT_NAMES) + ["control"]
     print("\nconfusion (rows: truth, columns: top-1 named):")
     print(f"{'':22s}" + "".join(f"{lab[:6]:>7s}" for lab in labels))
     for t in truths:
@@ -187,13 +210,9 @@ def main(argv=None):
         lim = "-" if d["detection_limit"] is None else f"{d['detection_limit']:.3g} {d['unit']}"
         print(f"  {e:22s} {d['top1_moderate']!s:>5s}  limit {lim}")
     print(f"false acceptance on controls: {results['false_acceptance_controls']}")
-    print(f"median validation-loss reduction with an effect: {results['median_val_loss_reduction_with_effect']:.2f}")
+    print(f"median validation-loss reduction with an effect: {results['median_val_loss_reduction_with_effect']}")
     for o in results["off_catalogue"]:
         print(f"off-catalogue {o['kind']}: located {o['located']}, improvement {o['improvement']}")
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(results, indent=2, default=float) + "\n")
-    print(f"wrote {args.output}")
-    return 0
 
 
 if __name__ == "__main__":
