@@ -66,7 +66,8 @@ def hidden_mechanism(kind: str, rng: np.random.Generator):
     if kind == "sticky":
         lo = float(rng.uniform(0.004, 0.012))
         f = float(rng.uniform(0.3, 0.8))
-        return StickySpot(lo=lo, hi=lo + float(rng.uniform(0.004, 0.008))), (f,), {"kind": "sticky", "f": f}
+        hi = lo + float(rng.uniform(0.004, 0.008))
+        return StickySpot(lo=lo, hi=hi), (f,), {"kind": "sticky", "f": f, "lo": lo, "hi": hi}
     x_h = float(rng.uniform(0.006, 0.014))
     k = float(rng.uniform(100.0, 400.0))
     return CableDrag(x_h=x_h), (k,), {"kind": "cable", "x_h": x_h, "k": k}
