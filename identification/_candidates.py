@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._fit import Problem, lm_init, lm_steps, residuals
+from ._fit import Problem, chunk_settled, lm_init, lm_steps, residuals
 
 
 def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dict[str, bool]) -> dict[str, float]:
@@ -113,11 +113,8 @@ def fit_masks(
         if report:
             report(steps, ssq)
         if before is not None:
-            # settled: moved by less than rtol, or no trial accepted twice running
-            # (a chunk of rejections alone only means the trust region is shrinking)
-            moved = before != ssq
-            stalled = np.where(moved, 0, stalled + 1)
-            if np.all((moved & (before - ssq <= rtol * ssq)) | (stalled >= 2)):
+            settled, stalled = chunk_settled(before, ssq, stalled, rtol)
+            if np.all(settled):
                 break
         before = ssq
     return y[0], ssq

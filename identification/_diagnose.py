@@ -61,14 +61,10 @@ class Stage:
     val: dict
 
 
-def _mask(problem: Problem, effects=(), extra_on: bool = False) -> np.ndarray:
-    m = np.zeros(len(problem.free))
-    for k, n in enumerate(problem.free):
-        if n in BASELINE_FREE or any(n in EFFECTS[e].internal for e in effects):
-            m[k] = 1.0
-        if extra_on and not (n in BASELINE_FREE or n in EFFECT_PARAMS):
-            m[k] = 1.0
-    return m
+def _mask(free, effects=()) -> np.ndarray:
+    """1 for the baseline's parameters and those of `effects`, among the names `free`."""
+    own = {n for e in effects for n in EFFECTS[e].internal}
+    return np.array([1.0 if n in BASELINE_FREE or n in own else 0.0 for n in free])
 
 
 @eqx.filter_jit
@@ -157,13 +153,13 @@ def diagnose_log(
 
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
-    mask0 = np.array([1.0 if n_ in BASELINE_FREE else 0.0 for n_ in free])
+    mask0 = _mask(free)
     base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
     train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma)
 
     def loc(y, effects=()):
-        m = jnp.asarray(_mask(train, effects))
+        m = jnp.asarray(_mask(train.free, effects))
         tr, va = (eqx.tree_at(lambda q: q.mask, p, m) for p in (train, val))
         return _locate(tr, st_t, y, va, st_v, n, log.t, states, sigma_noise, dt)
 
@@ -183,7 +179,7 @@ def diagnose_log(
     one_sided = {e: T.SPECS[EFFECTS[e].internal[0]].lower >= 0.0 for e in effects}
     scores = score_test(train, y_base, index, one_sided)
     say("score test: " + ", ".join(f"{e} {scores[e]:.1f}" for e in sorted(scores, key=lambda k: -scores[k])))
-    masks = np.stack([_mask(train, (e,)) for e in effects])
+    masks = np.stack([_mask(train.free, (e,)) for e in effects])
     z0s = jnp.stack([y_base[0]] * len(effects))
     report = (lambda s, q: say(f"candidates: {s} steps")) if progress else None
     zs, _ = fit_masks(train, masks, z0s, y_base[1], report=report)
@@ -211,7 +207,7 @@ def diagnose_log(
         t3 = time.perf_counter()
         first = stages[accepted]
         others = [e for e in effects if e not in accepted]
-        masks2 = np.stack([_mask(train, (accepted[0], e)) for e in others] + [_mask(train, accepted)])
+        masks2 = np.stack([_mask(train.free, (accepted[0], e)) for e in others] + [_mask(train.free, accepted)])
         report = (lambda s, q: say(f"second effect: {s} steps")) if progress else None
         zs2, _ = fit_masks(train, masks2, jnp.stack([first.y[0]] * len(masks2)), first.y[1], report=report)
         pairs = {e: _stage((accepted[0], e), train, val, masks2[k], zs2[k], first.y[1]) for k, e in enumerate(others)}
@@ -303,7 +299,7 @@ def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
 
 
 def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train) -> Stage:
-    mask = _mask(train, effects)
+    mask = _mask(train.free, effects)
     res = fit(
         models,
         datas,
@@ -424,7 +420,7 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     wn = weight_names(lib)
     free_c = tuple(free) + wn
     values = {**final.values, **held, **{w: 0.0 for w in wn}}
-    mask = np.concatenate([_mask_for(free, accepted), np.ones(len(wn))])
+    mask = np.concatenate([_mask(free, accepted), np.ones(len(wn))])
     prior = np.concatenate([np.zeros(len(free)), np.full(len(wn), 0.5)])
     train, st_t, val, st_v = _problems(models, datas, free_c, values, opts, n_train, n, mask, sigma)
     train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
@@ -441,15 +437,14 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     vals_g = [_validation(val, zs[k], masks[k]) for k in range(len(GROUPS))]
     gains = [_gain(final.val, v_) for v_ in vals_g]
     best = int(np.argmax(gains))
-    mask2, v = masks[best], vals_g[best]
+    mask2 = masks[best]
     p2 = eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask2))
     vals2 = {k: float(v_) for k, v_ in values_of(p2, zs[best]).items()}
-    desc = describe(lib, vals2, xr, tr)
-    keep = {g: g == GROUPS[best] for g in desc}
+    group = GROUPS[best]
     return {
-        "val": v,
-        "gain": _gain(final.val, v),
-        "groups": {g: d for g, d in desc.items() if keep[g]},
+        "val": vals_g[best],
+        "gain": gains[best],
+        "groups": {group: describe(lib, vals2, xr, tr)[group]},
         "values": vals2,
         "x_range": xr,
         "theta_range": tr,
@@ -462,12 +457,6 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         "group_gains": dict(zip(GROUPS, gains, strict=True)),
         "starts": (st_t, st_v),
     }
-
-
-def _mask_for(free, effects):
-    return np.array(
-        [1.0 if (n in BASELINE_FREE or any(n in EFFECTS[e].internal for e in effects)) else 0.0 for n in free]
-    )
 
 
 def correction_summary(corr: dict) -> tuple[str, dict]:

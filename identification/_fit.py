@@ -187,13 +187,21 @@ def lm_steps(problem: Problem, y, state, rtol: float, atol: float, n_steps: int)
     return y, state, jnp.sum(r * r), done
 
 
+def chunk_settled(before, ssq, stalled, rtol: float):
+    """After a chunk of steps: `(settled, stalled)`, elementwise. Settled: the sum
+    of squares moved by less than `rtol` relative, or no trial was accepted in two
+    chunks running (one chunk of rejections only means the trust region is
+    shrinking). `stalled` counts the chunks in a row that did not move."""
+    moved = before != ssq
+    stalled = np.where(moved, 0, stalled + 1)
+    return (moved & (before - ssq <= rtol * ssq)) | (stalled >= 2), stalled
+
+
 def _minimise(problem: Problem, y, options: FitOptions, progress: Progress):
-    """Levenberg-Marquardt in compiled chunks of `CHUNK` steps, stopping when a
-    chunk that moved improves the sum of squares by less than `options.rtol`
-    relative (optimistix's own test also asks every coordinate to settle, which
-    flat directions, such as an unidentifiable L_a, never do). A chunk that did
-    not move at all (every trial rejected while the trust region shrinks) does
-    not end the fit, twice in a row does."""
+    """Levenberg-Marquardt in compiled chunks of `CHUNK` steps until optimistix
+    terminates or a chunk settles (`chunk_settled`; optimistix's own test also
+    asks every coordinate to settle, which flat directions, such as an
+    unidentifiable L_a, never do)."""
     ssq = float(_sum_squares(problem, y))
     state = lm_init(problem, y, options.rtol, options.atol)
     steps, ok, stalled = 0, False, 0
@@ -203,11 +211,8 @@ def _minimise(problem: Problem, y, options: FitOptions, progress: Progress):
         steps += CHUNK
         ssq = float(ssq)
         progress.update(steps - 1, ssq)
-        if bool(done):
-            ok = True
-            break
-        stalled = stalled + 1 if ssq == before else 0
-        if stalled >= 2 or (stalled == 0 and before - ssq <= options.rtol * ssq):
+        settled, stalled = chunk_settled(before, ssq, stalled, options.rtol)
+        if bool(done) or bool(settled):
             ok = True
             break
     return y, ssq, steps, bool(ok)

@@ -1,11 +1,9 @@
-"""A one-line progress bar on stderr, usable from inside compiled code."""
+"""A one-line progress bar on stderr."""
 
 from __future__ import annotations
 
 import sys
 import time
-
-import jax
 
 
 class Progress:
@@ -17,12 +15,11 @@ class Progress:
         self.stream = stream or sys.stderr
         self.t0 = time.perf_counter()
         self.last = None
-        self.offset = 0  # steps done before the current compiled call
 
     def update(self, step, loss) -> None:
         if not self.enabled:
             return
-        step, loss = int(step) + self.offset, float(loss)
+        step, loss = int(step), float(loss)
         self.last = (step, loss)
         width = 24
         done = min(width, int(width * (step + 1) / max(self.total, 1)))
@@ -35,7 +32,3 @@ class Progress:
         if self.enabled:
             self.stream.write(("\r" + message if message else "") + "\n")
             self.stream.flush()
-
-    def callback(self, step, loss) -> None:
-        """From inside jit: `jax.debug.callback` to `update`."""
-        jax.debug.callback(self.update, step, loss, ordered=True)
