@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._fit import Problem, chunk_settled, lm_init, lm_steps, residuals
+from ._fit import Problem, chunk_settled, jacobian, lm_init, lm_steps, residuals
 
 
 def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dict[str, bool]) -> dict[str, float]:
@@ -25,7 +25,7 @@ def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dic
     n_data = int(np.prod(problem.weight.shape))
     W = problem.weight.shape[0]
     r = np.asarray(residuals(y, problem))[:n_data]
-    jac = jax.jacfwd(residuals)(y, problem)
+    jac = jacobian(y, problem)
     active = np.asarray(problem.mask) > 0
     A = np.concatenate([np.asarray(jac[0])[:n_data][:, active], np.asarray(jac[1])[:n_data].reshape(n_data, -1)], 1)
     scale = np.linalg.norm(A, axis=0)
@@ -92,8 +92,19 @@ def _step_masks(problem: Problem, masks, ys, states, rtol: float, n_steps: int):
     return jax.vmap(one, in_axes=(0, (0, None), 0))(masks, ys, states)
 
 
+SCREEN_RTOL = 1e-4
+SCREEN_CHUNK = 5  # steps per compiled call
+
+
 def fit_masks(
-    problem: Problem, masks: np.ndarray, z0s, nu, max_steps: int = 30, chunk: int = 5, rtol: float = 1e-4, report=None
+    problem: Problem,
+    masks: np.ndarray,
+    z0s,
+    nu,
+    max_steps: int = 30,
+    chunk: int = SCREEN_CHUNK,
+    rtol: float = SCREEN_RTOL,
+    report=None,
 ):
     """Fit the global parameters of every mask from its start `z0s` (one row per
     mask), the window nuisances held at `nu` (those of the model the candidates

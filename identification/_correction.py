@@ -8,21 +8,26 @@ force balance and the shaft's torque balance.
 phi_k, psi_k are Gaussian bumps over the range the log visits. a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
-are fitted by ridge-regularised least squares through the simulator, groups that
-carry little are pruned (sequential thresholding), and the survivors refitted;
-the result is described by where it acts, how large it is and which state
-variables it depends on.
+enter the dynamics linearly, so each group is fitted alone by ridge-regularised
+Gauss-Newton through the simulator (`fit_groups`): one Jacobian at the start
+serves every group's first step, a few relinearised steps finish. The result is
+described by where it acts, how large it is and which state variables it
+depends on.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import tsa_jax as T
 from tsa_jax._effects import OMEGA_EPS, V_EPS
+
+from ._fit import Problem, residuals
 
 GROUPS = ("load_static", "load_friction", "shaft_static", "shaft_friction")
 
@@ -49,8 +54,10 @@ class FeatureLibrary:
 
 
 def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dict]:
-    """ParamSpecs of the library's weights (centres spread over the ranges the
-    log visits) and the held values of centres and widths."""
+    """ParamSpecs of the library's weights and the held values of centres and
+    widths (spread over the ranges the log visits). The specs are static in the
+    compiled fit, so they carry no per-log number: the centres travel as values
+    and one compilation serves every log."""
     K = lib.n_centres
     xc = [float(v) for v in np.linspace(*x_range, K)]
     tc = [float(v) for v in np.linspace(*theta_range, K)]
@@ -62,14 +69,14 @@ def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dic
         specs.append(T.ParamSpec(name, "", nominal, lo, hi, "linear", scale, "correction", doc))
 
     for k in range(K):
-        spec(f"cx{k}", xc[k], 1.0, -10.0, 10.0, "x centre [m]")
+        spec(f"cx{k}", 0.0, 1.0, -10.0, 10.0, "x centre [m]")
         held[f"cx{k}"] = float(xc[k])
-    spec("wx", xw, 1.0, 0.0, 10.0, "x width [m]")
+    spec("wx", 1.0, 1.0, 0.0, 10.0, "x width [m]")
     held["wx"] = float(xw)
     for k in range(K):
-        spec(f"ct{k}", tc[k], 1.0, -1e4, 1e4, "theta centre [rad]")
+        spec(f"ct{k}", 0.0, 1.0, -1e4, 1e4, "theta centre [rad]")
         held[f"ct{k}"] = float(tc[k])
-    spec("wt", tw, 1.0, 0.0, 1e4, "theta width [rad]")
+    spec("wt", 1.0, 1.0, 0.0, 1e4, "theta width [rad]")
     held["wt"] = float(tw)
     for g, scale in zip(GROUPS, (0.1, 0.1, 1e-3, 1e-3), strict=True):
         for k in range(K):
@@ -125,3 +132,52 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
 def _all_names(lib: FeatureLibrary):
     K = lib.n_centres
     return [f"cx{k}" for k in range(K)] + ["wx"] + [f"ct{k}" for k in range(K)] + ["wt"] + list(weight_names(lib))
+
+
+@eqx.filter_jit
+def _linearise(problem: Problem, z, nu):
+    """Residuals and their Jacobian in `z` (nuisances held at `nu`)."""
+    f = lambda zz: residuals((zz, nu), problem)  # noqa: E731
+    return f(z), jax.jacfwd(f)(z)
+
+
+@eqx.filter_jit
+def _ssq(problem: Problem, z, nu):
+    r = residuals((z, nu), problem)
+    return jnp.sum(r * r)
+
+
+def fit_groups(problem: Problem, masks: np.ndarray, z0, nu, max_iter: int = 4, rtol: float = 1e-3, report=None):
+    """Ridge Gauss-Newton fit of each row of `masks` (the active columns of `z`)
+    from `z0`, the window nuisances held at `nu`; `problem.mask` must cover every
+    row's columns (a column outside a row stays at `z0`, which for a weight is
+    zero). The weights enter the dynamics linearly, so a few relinearised steps,
+    halved until the sum of squares falls, do what Levenberg-Marquardt would at a
+    fraction of its compile and run time. Returns the solutions (one row per
+    mask) and their sums of squares."""
+    r0, J0 = (np.asarray(a) for a in _linearise(problem, z0, nu))
+    zs, ssqs = [], []
+    for g, m in enumerate(np.asarray(masks)):
+        cols = np.flatnonzero(m > 0)
+        z, r, J, ssq = np.array(z0), r0, J0, float(r0 @ r0)
+        for it in range(max_iter):
+            if it:
+                r, J = (np.asarray(a) for a in _linearise(problem, jnp.asarray(z), nu))
+            dz = np.linalg.lstsq(J[:, cols], -r, rcond=None)[0]
+            for step in (1.0, 0.5, 0.25, 0.125):
+                trial = z.copy()
+                trial[cols] += step * dz
+                new = float(_ssq(problem, jnp.asarray(trial), nu))
+                if np.isfinite(new) and new < ssq:
+                    break
+            else:
+                break
+            settled = ssq - new <= rtol * new
+            z, ssq = trial, new
+            if report:
+                report(g, it + 1, ssq)
+            if settled:
+                break
+        zs.append(z)
+        ssqs.append(ssq)
+    return jnp.asarray(np.stack(zs)), np.asarray(ssqs)

@@ -27,9 +27,20 @@ import tsa_jax as T
 from tsa_jax._effects import EFFECTS, effect_to_public
 
 from . import _locate as L
-from ._candidates import fit_masks, score_test
-from ._correction import GROUPS, FeatureLibrary, describe, library_specs, weight_names
-from ._fit import DEFAULT_OPTIONS, FitOptions, Problem, build_problem, fit, initial_point, simulate_windows, values_of
+from ._ahead import Ahead, schedule
+from ._candidates import SCREEN_CHUNK, SCREEN_RTOL, fit_masks, score_test
+from ._correction import GROUPS, FeatureLibrary, describe, fit_groups, library_specs, weight_names
+from ._fit import (
+    DEFAULT_OPTIONS,
+    FitOptions,
+    Problem,
+    build_problem,
+    fit,
+    initial_point,
+    predict,
+    simulate_windows,
+    values_of,
+)
 from ._fitlogs import BASELINE_FREE, models_for, start_values
 from ._tsa import TSAFitModel
 
@@ -67,17 +78,11 @@ def _mask(free, effects=()) -> np.ndarray:
     return np.array([1.0 if n in BASELINE_FREE or n in own else 0.0 for n in free])
 
 
-@eqx.filter_jit
-def _predict(problem: Problem, z):
-    nu = jnp.zeros((problem.u.shape[0], len(problem.nuis_idx)), z.dtype)
-    return simulate_windows(problem, z, nu)[0]
-
-
 def _validation(problem_val: Problem, z, mask) -> dict:
     """nrmse per channel (RMS error / std of the measured channel over the span),
     their mean square (val_loss) and the noise-normalised sum of squares."""
     p = eqx.tree_at(lambda q: q.mask, problem_val, jnp.asarray(mask))
-    out = np.asarray(_predict(p, z))
+    out = np.asarray(predict(p, z))
     y, w = np.asarray(p.y), np.asarray(p.weight)
     scored = w > 0
     nrmse, ssr = {}, 0.0
@@ -99,7 +104,7 @@ def _series(train: Problem, starts_t, y, val: Problem, starts_v, z_val, n: int):
     e = np.full((n, 4), np.nan)
     for prob, starts, out in (
         (train, starts_t, simulate_windows(train, y[0], y[1])[0]),
-        (val, starts_v, _predict(val, z_val)),
+        (val, starts_v, predict(val, z_val)),
     ):
         out, yy, w = np.asarray(out), np.asarray(prob.y), np.asarray(prob.weight)
         for k in range(out.shape[0]):
@@ -136,6 +141,16 @@ def diagnose_log(
 ) -> dict:
     """The `tsa-diagnosis/1` report of one log (a dict). `force_correction` fits
     the learned correction even without structure left (threshold calibration)."""
+    ahead = Ahead()
+    try:
+        return _diagnose(
+            ahead, log, log_name, train_fraction, plots, progress, options, allow_correction, force_correction
+        )
+    finally:
+        ahead.close()
+
+
+def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, allow_correction, force_correction):
     t_start = time.perf_counter()
     timing = {}
     say = (lambda *a: print(*a, flush=True)) if progress else (lambda *a: None)
@@ -150,12 +165,19 @@ def diagnose_log(
     held = models[0].unresolved(values0, dt)
     free = tuple(n_ for n_ in BASELINE_FREE if n_ not in held) + EFFECT_PARAMS
     opts = dataclasses.replace(options, progress=progress)
+    mask0 = _mask(free)
+    # The later stages' problems have these shapes already: compile them while
+    # the baseline is fitted (see _ahead.py).
+    sigma0 = np.stack([d.sigma for d in datas])
+    train0, _, val0, _ = _problems(models, datas, free, values0, opts, n_train, n, mask0, sigma0)
+    corr0 = correction_problems(log, free, values0, (), opts, n_train, n, sigma0) if allow_correction else None
+    schedule(ahead, train0, val0, initial_point(train0, values0), len(effects), SCREEN_RTOL, SCREEN_CHUNK, corr0)
 
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
-    mask0 = _mask(free)
     base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
+    ahead.wait("outputs")
     train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma)
 
     def loc(y, effects=()):
@@ -177,11 +199,13 @@ def diagnose_log(
     # 3. name: score test, then every effect fitted at once
     index = {e: free.index(EFFECTS[e].internal[0]) for e in effects}
     one_sided = {e: T.SPECS[EFFECTS[e].internal[0]].lower >= 0.0 for e in effects}
+    ahead.wait("score")
     scores = score_test(train, y_base, index, one_sided)
     say("score test: " + ", ".join(f"{e} {scores[e]:.1f}" for e in sorted(scores, key=lambda k: -scores[k])))
     masks = np.stack([_mask(train.free, (e,)) for e in effects])
     z0s = jnp.stack([y_base[0]] * len(effects))
     report = (lambda s, q: say(f"candidates: {s} steps")) if progress else None
+    ahead.wait("candidates")
     zs, _ = fit_masks(train, masks, z0s, y_base[1], report=report)
     singles = {}
     for k, e in enumerate(effects):
@@ -232,7 +256,8 @@ def diagnose_log(
     strongest = max((abs(p.z) for p in left_patterns), default=0.0)
     if allow_correction and (strongest > STRUCTURE_Z or force_correction):
         say(f"structured residual remains (z = {strongest:.1f}): fitting a learned correction")
-        correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, states, dt, say)
+        ahead.wait("correction")
+        correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, say)
         if correction is not None and correction["gain"] > CORRECTION_REL:
             correction["accepted"] = True
             final_corr = correction
@@ -259,6 +284,7 @@ def diagnose_log(
         left_patterns,
     )
     timing["total_s"] = time.perf_counter() - t_start
+    timing["waited_for_compile_ahead_s"] = ahead.waited_s
     report["timing_s"] = timing
     report["statistics"] = {
         "structure_z_baseline": max((abs(p.z) for p in patterns), default=0.0),
@@ -409,7 +435,23 @@ def _fmt(name, v):
 # --- the learned correction --------------------------------------------------
 
 
-def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, states, dt, say):
+@dataclasses.dataclass
+class CorrectionProblems:
+    lib: FeatureLibrary
+    x_range: tuple
+    theta_range: tuple
+    weights: tuple
+    train: Problem
+    starts_t: np.ndarray
+    val: Problem
+    starts_v: np.ndarray
+    mask: np.ndarray
+    z0: object
+
+
+def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) -> CorrectionProblems:
+    """The plant with the feature library (its weights zero) from `values`, as
+    training and validation problems; the ridge prior is on the weights."""
     lib = FeatureLibrary()
     xr = (float(np.quantile(log.x[:n_train], 0.01)), float(np.quantile(log.x[:n_train], 0.99)))
     tr = (float(np.quantile(log.theta[:n_train], 0.01)), float(np.quantile(log.theta[:n_train], 0.99)))
@@ -419,43 +461,47 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     models = [TSAFitModel(plant=m.plant, rest=m.rest, extra_specs=specs) for m in models]
     wn = weight_names(lib)
     free_c = tuple(free) + wn
-    values = {**final.values, **held, **{w: 0.0 for w in wn}}
+    values = {**values, **held, **{w: 0.0 for w in wn}}
     mask = np.concatenate([_mask(free, accepted), np.ones(len(wn))])
     prior = np.concatenate([np.zeros(len(free)), np.full(len(wn), 0.5)])
     train, st_t, val, st_v = _problems(models, datas, free_c, values, opts, n_train, n, mask, sigma)
     train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
     z0 = initial_point(train, values)[0]
-    report = (lambda s, q: say(f"correction: {s} steps")) if say else None
-    # One candidate per feature group (load or shaft; static or friction-like),
-    # fitted together in one vmapped call; the group that predicts the
-    # validation span best is the description (which balance, which variables).
-    group_of = [w.rstrip("0123456789") for w in wn]
+    return CorrectionProblems(lib, xr, tr, wn, train, st_t, val, st_v, mask, z0)
+
+
+def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say):
+    cp = correction_problems(log, free, final.values, accepted, opts, n_train, n, sigma)
+    report = lambda g, it, q: say(f"correction {GROUPS[g]}: step {it}, sum of squares {q:.6g}")  # noqa: E731
+    # One candidate per feature group (load or shaft; static or friction-like);
+    # the group that predicts the validation span best is the description
+    # (which balance, which variables).
+    group_of = [w.rstrip("0123456789") for w in cp.weights]
     masks = np.stack(
-        [np.concatenate([mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in GROUPS]
+        [np.concatenate([cp.mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in GROUPS]
     )
-    zs, _ = fit_masks(train, masks, jnp.stack([z0] * len(GROUPS)), final.y[1], report=report)
-    vals_g = [_validation(val, zs[k], masks[k]) for k in range(len(GROUPS))]
+    zs, _ = fit_groups(cp.train, masks, cp.z0, final.y[1], report=report)
+    vals_g = [_validation(cp.val, zs[k], masks[k]) for k in range(len(GROUPS))]
     gains = [_gain(final.val, v_) for v_ in vals_g]
     best = int(np.argmax(gains))
-    mask2 = masks[best]
-    p2 = eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask2))
+    p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
     vals2 = {k: float(v_) for k, v_ in values_of(p2, zs[best]).items()}
     group = GROUPS[best]
     return {
         "val": vals_g[best],
         "gain": gains[best],
-        "groups": {group: describe(lib, vals2, xr, tr)[group]},
+        "groups": {group: describe(cp.lib, vals2, cp.x_range, cp.theta_range)[group]},
         "values": vals2,
-        "x_range": xr,
-        "theta_range": tr,
+        "x_range": cp.x_range,
+        "theta_range": cp.theta_range,
         "accepted": False,
-        "mask": mask2,
-        "train": train,
-        "val_problem": val,
+        "mask": masks[best],
+        "train": cp.train,
+        "val_problem": cp.val,
         "z": zs[best],
         "nu": final.y[1],
         "group_gains": dict(zip(GROUPS, gains, strict=True)),
-        "starts": (st_t, st_v),
+        "starts": (cp.starts_t, cp.starts_v),
     }
 
 

@@ -109,8 +109,10 @@ def _tree_index(tree, idx):
     return jax.tree_util.tree_map(lambda a: a[idx], tree)
 
 
+@eqx.filter_jit
 def simulate_windows(problem: Problem, z, nu):
-    """Outputs (W, L, C) of every window, and the per-log parameters."""
+    """Outputs (W, L, C) of every window, and the per-log parameters. Jitted: a
+    call outside a trace compiles once per problem shape (inside one it inlines)."""
     vals = values_of(problem, z)
     per_log = jax.vmap(lambda m, _: m.params(vals))(problem.models, problem.log_ids)
     params_w = _tree_index(per_log, problem.log)
@@ -125,6 +127,14 @@ def simulate_windows(problem: Problem, z, nu):
     return jax.vmap(one)(models_w, params_w, problem.u, y0), per_log
 
 
+@eqx.filter_jit
+def predict(problem: Problem, z):
+    """Outputs (W, L, C) with no window nuisances (a span predicted from the
+    data's states alone)."""
+    nu = jnp.zeros((problem.u.shape[0], len(problem.nuis_idx)), z.dtype)
+    return simulate_windows(problem, z, nu)[0]
+
+
 def residuals(y, problem: Problem):
     """Normalised residuals (data, then ridge) at `y = (z, nu)`; `nu` None uses
     `problem.nu_fixed` (nuisances held, e.g. when screening candidates)."""
@@ -137,6 +147,12 @@ def residuals(y, problem: Problem):
     # derivative is zero instead of NaN.
     r = jnp.where(jnp.isfinite(r), r, DIVERGED * (problem.weight > 0)).ravel()
     return jnp.concatenate([r, problem.prior * problem.mask * z])
+
+
+@eqx.filter_jit
+def jacobian(y, problem: Problem):
+    """d residuals / d (z, nu) at `y`, forward mode (few columns, many rows)."""
+    return jax.jacfwd(residuals)(y, problem)
 
 
 def _with_aux(y, problem: Problem):

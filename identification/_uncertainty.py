@@ -21,10 +21,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax
 import numpy as np
 
-from ._fit import FitResult, residuals
+from ._fit import FitResult, jacobian, residuals
 
 
 @dataclasses.dataclass
@@ -84,7 +83,7 @@ def uncertainty(
     sandwich over windows, default) or "gn" (s^2 tau (A^T A)^-1)."""
     problem = result.problem
     y = result.solution
-    jac = jax.jacfwd(residuals)(y, problem)
+    jac = jacobian(y, problem)
     n_data = int(np.prod(problem.weight.shape))
     r = np.asarray(residuals(y, problem))[:n_data]  # the data, without ridge residuals
     Jz = np.asarray(jac[0])[:n_data]

@@ -1,0 +1,92 @@
+"""Compile ahead: while the baseline fit runs, a background thread lowers and
+compiles the functions the later stages of a diagnosis will call.
+
+The shapes of every later problem are known before the baseline is fitted (the
+windows are cut from the log), and only their numbers change. XLA's compiler
+releases the GIL and the fit's scans keep mostly one core busy, so on two cores
+the compilation of the screening, score-test and correction functions overlaps
+the fit instead of following it. `jax` caches the executable of `f.lower(...)
+.compile()` per shapes and static arguments, so the later call finds it.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._candidates import _init_masks, _sensitivities, _step_masks
+from ._correction import _linearise, _ssq
+from ._fit import Problem, jacobian, predict, simulate_windows
+
+
+class Ahead:
+    """Jobs run one after another in one background thread; `wait(key)` blocks
+    until that job is done (re-raising its error), so a stage never compiles
+    what is being compiled for it. `enabled=False` runs nothing."""
+
+    def __init__(self, enabled: bool = True):
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="compile-ahead") if enabled else None
+        self._jobs: dict[str, Future] = {}
+        self.waited_s = 0.0  # how long the stages stood waiting for a compilation
+
+    def submit(self, key: str, job) -> None:
+        if self._pool is not None:
+            self._jobs[key] = self._pool.submit(job)
+
+    def wait(self, key: str) -> None:
+        job = self._jobs.pop(key, None)
+        if job is not None:
+            t0 = time.perf_counter()
+            job.result()
+            self.waited_s += time.perf_counter() - t0
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _compile(f, *args) -> None:
+    f.lower(*args).compile()
+
+
+def schedule(ahead: Ahead, train: Problem, val: Problem, y0, n_masks: int, rtol: float, chunk: int, correction=None):
+    """Queue, in the order the diagnosis needs them: the window outputs and the
+    validation prediction, the score test, the vmapped candidate fit over
+    `n_masks` masks, and (if given: `CorrectionProblems`) the learned
+    correction's Gauss-Newton pieces. Arguments mirror the later calls exactly
+    (same pytree structure, shapes, dtypes and static values)."""
+    z, nu = y0
+    F = len(train.free)
+    masks = jnp.asarray(np.ones((n_masks, F)))
+
+    def outputs():
+        _compile(simulate_windows, train, z, nu)
+        _compile(predict, val, z)
+
+    def score():
+        _compile(jacobian, y0, train)
+        _compile(_sensitivities, train, y0, masks, jnp.asarray(np.eye(F)[:n_masks]))
+
+    def candidates():
+        p = eqx.tree_at(lambda q: q.nu_fixed, train, nu)
+        y = (jnp.stack([z] * n_masks), None)
+        states = _init_masks(p, masks, y, rtol)
+        _compile(_step_masks, p, masks, y, states, rtol, chunk)
+
+    ahead.submit("outputs", outputs)
+    ahead.submit("score", score)
+    ahead.submit("candidates", candidates)
+    if correction is not None:
+
+        def learned():
+            c = correction
+            _compile(_linearise, c.train, c.z0, nu)
+            _compile(_ssq, c.train, c.z0, nu)
+            _compile(simulate_windows, c.train, c.z0, nu)
+            _compile(predict, c.val, c.z0)
+
+        ahead.submit("correction", learned)
