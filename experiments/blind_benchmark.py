@@ -19,7 +19,9 @@ improved >= 30 % by the learned correction. Synthetic rigs, not real ones.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -50,18 +52,25 @@ def run_case(kind, rng, fraction=None, duration=60.0):
     elif kind in ("sticky", "cable"):
         hidden = scenarios.hidden_mechanism(kind, rng)
         truth.update(hidden[2])
-    log, _ = generate(scenarios.config(rig, values, seed, duration=duration, hidden=hidden))
+    cfg = dataclasses.replace(
+        scenarios.config(rig, values, seed, duration=duration, hidden=hidden), noise_seed=int(rng.integers(1 << 31))
+    )
+    log, _ = generate(cfg)
     t0 = time.perf_counter()
     rep = diagnose_log(log, f"{kind}.csv", progress=False)
     wall = time.perf_counter() - t0
+    floor = noise_floor(log, generate(dataclasses.replace(cfg, noise_scale=0.0))[0], rep["split"]["validation"])
+    base, final = rep["baseline"]["val_loss"], rep["final"]["val_loss"]
     accepted = rep["final"]["effects"]
     out = {
         "truth": truth,
         "accepted": accepted,
         "top1": accepted[0] if accepted else "none",
-        "baseline_val_loss": rep["baseline"]["val_loss"],
-        "final_val_loss": rep["final"]["val_loss"],
-        "reduction": 1 - rep["final"]["val_loss"] / rep["baseline"]["val_loss"],
+        "baseline_val_loss": base,
+        "final_val_loss": final,
+        "reduction": 1 - final / base,
+        "noise_floor_val_loss": floor,
+        "reduction_above_noise": 1 - (final - floor) / (base - floor) if base > floor else None,
         "mismatch": rep["mismatch"][:2],
         "wall_s": wall,
         "summary": rep["summary"],
@@ -75,6 +84,15 @@ def run_case(kind, rng, fraction=None, duration=60.0):
             "mechanism": c["mechanism"],
         }
     return out
+
+
+def noise_floor(log, clean, span) -> float:
+    """The validation loss the sensors' noise alone gives: the mean over channels
+    of (RMS of measured - noise-free) / std(measured), squared, over the
+    validation span (same definition as the report's val_loss)."""
+    sel = (log.t >= span[0]) & (log.t <= span[1])
+    meas, ref = log.outputs[sel], clean.outputs[sel]
+    return float(np.mean(np.mean((meas - ref) ** 2, axis=0) / np.var(meas, axis=0)))
 
 
 def _accepted_any(case) -> bool:
@@ -118,17 +136,17 @@ def main(argv=None):
         case = run_case(kind, np.random.default_rng(rng.integers(1 << 63)), frac, args.duration)
         cases.append(case)
         tag = f"{case['truth'].get('size', ''):.3g}" if "size" in case["truth"] else ""
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         print(
             f"[{j + 1}/{len(plan)}] {kind} {tag} -> {case['top1']} "
-            f"(val loss -{100 * case['reduction']:.0f} %, {case['wall_s']:.0f} s)",
+            f"(val loss -{100 * case['reduction']:.0f} %, {case['wall_s']:.0f} s, peak memory {rss:.1f} GiB)",
             flush=True,
         )
-        # every case is kept as it ends (a long run that dies loses nothing),
-        # and each rig's compiled functions are dropped (memory grows otherwise)
+        # every case is kept as it ends (a long run that dies loses nothing);
+        # the compiled functions serve every rig of the same log length
         results = summarise(cases, ss, args, time.perf_counter() - t0, complete=j + 1 == len(plan))
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(json.dumps(results, indent=2, default=float) + "\n")
-        jax.clear_caches()
     report(results)
     print(f"wrote {args.output}")
     return 0
@@ -171,9 +189,15 @@ def summarise(cases, ss, args, wall, complete):
         "confusion": confusion,
         "per_effect": per_effect,
         "false_acceptance_controls": float(np.mean([_accepted_any(c) for c in controls])) if controls else None,
-        "median_val_loss_reduction_with_effect": (
-            float(np.median([c["reduction"] for c in with_effect])) if with_effect else None
+        "median_val_loss_reduction_with_effect": _median(with_effect, "reduction"),
+        "median_val_loss_reduction_moderate": _median(
+            [c for c in with_effect if c["truth"]["fraction"] >= 1 / 3], "reduction"
         ),
+        "median_val_loss_reduction_when_named": _median(
+            [c for c in with_effect if c["top1"] == c["truth"]["kind"]], "reduction"
+        ),
+        # the share of the loss that any model could remove: above the sensors' noise
+        "median_reduction_above_noise_with_effect": _median(with_effect, "reduction_above_noise"),
         "off_catalogue": [
             {
                 "kind": c["truth"]["kind"],
@@ -197,6 +221,11 @@ def summarise(cases, ss, args, wall, complete):
     return results
 
 
+def _median(cases, key):
+    vals = [c[key] for c in cases if c.get(key) is not None]
+    return float(np.median(vals)) if vals else None
+
+
 def report(results):
     confusion, per_effect = results["confusion"], results["per_effect"]
     labels = list(EFFECT_NAMES) + ["none"]
@@ -210,7 +239,13 @@ def report(results):
         lim = "-" if d["detection_limit"] is None else f"{d['detection_limit']:.3g} {d['unit']}"
         print(f"  {e:22s} {d['top1_moderate']!s:>5s}  limit {lim}")
     print(f"false acceptance on controls: {results['false_acceptance_controls']}")
-    print(f"median validation-loss reduction with an effect: {results['median_val_loss_reduction_with_effect']}")
+    for k in (
+        "median_val_loss_reduction_with_effect",
+        "median_val_loss_reduction_moderate",
+        "median_val_loss_reduction_when_named",
+        "median_reduction_above_noise_with_effect",
+    ):
+        print(f"{k.replace('_', ' ')}: {results[k]}")
     for o in results["off_catalogue"]:
         print(f"off-catalogue {o['kind']}: located {o['located']}, improvement {o['improvement']}")
 
