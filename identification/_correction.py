@@ -8,9 +8,10 @@ force balance and the shaft's torque balance.
 phi_k, psi_k are Gaussian bumps over the range the log visits. a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
-enter the dynamics linearly, so each group is fitted alone by ridge-regularised
-Gauss-Newton through the simulator (`fit_groups`): one Jacobian at the start
-serves every group's first step, a few relinearised steps finish. The result is
+enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
+by a few Levenberg-Marquardt steps taken on the host (`fit_groups`: a compiled
+Jacobian, the damped step by least squares), not by a second compiled solver;
+one Jacobian at the start serves every group's first step. The result is
 described by where it acts, how large it is and which state variables it
 depends on.
 """
@@ -147,29 +148,36 @@ def _ssq(problem: Problem, z, nu):
     return jnp.sum(r * r)
 
 
-def fit_groups(problem: Problem, masks: np.ndarray, z0, nu, max_iter: int = 4, rtol: float = 1e-3, report=None):
-    """Ridge Gauss-Newton fit of each row of `masks` (the active columns of `z`)
-    from `z0`, the window nuisances held at `nu`; `problem.mask` must cover every
-    row's columns (a column outside a row stays at `z0`, which for a weight is
-    zero). The weights enter the dynamics linearly, so a few relinearised steps,
-    halved until the sum of squares falls, do what Levenberg-Marquardt would at a
-    fraction of its compile and run time. Returns the solutions (one row per
-    mask) and their sums of squares."""
+def fit_groups(problem: Problem, masks: np.ndarray, z0, nu, max_iter: int = 6, rtol: float = 1e-3, report=None):
+    """Fit each row of `masks` (the active columns of `z`) from `z0`, the window
+    nuisances held at `nu`, by Levenberg-Marquardt on the host: the Jacobian
+    from the compiled `_linearise`, the damped step `min |r + J dz|^2 +
+    lam |D dz|^2` (D: the columns' norms) by least squares, `lam` raised tenfold
+    until the sum of squares falls and lowered after a success. `problem.mask`
+    must cover every row's columns (a column outside a row stays at `z0`, for a
+    weight zero). The correction's weights enter the dynamics linearly, so a few
+    steps do; one Jacobian at `z0` serves every row's first step. Returns the
+    solutions (one row per mask) and their sums of squares."""
     r0, J0 = (np.asarray(a) for a in _linearise(problem, z0, nu))
     zs, ssqs = [], []
     for g, m in enumerate(np.asarray(masks)):
         cols = np.flatnonzero(m > 0)
-        z, r, J, ssq = np.array(z0), r0, J0, float(r0 @ r0)
+        z, r, J, ssq, lam = np.array(z0), r0, J0, float(r0 @ r0), 1e-3
         for it in range(max_iter):
             if it:
                 r, J = (np.asarray(a) for a in _linearise(problem, jnp.asarray(z), nu))
-            dz = np.linalg.lstsq(J[:, cols], -r, rcond=None)[0]
-            for step in (1.0, 0.5, 0.25, 0.125):
+            A = J[:, cols]
+            D = np.maximum(np.linalg.norm(A, axis=0), 1e-12 * max(np.linalg.norm(A, axis=0).max(), 1e-300))
+            for _ in range(8):
+                M = np.concatenate([A, np.sqrt(lam) * np.diag(D)])
+                dz = np.linalg.lstsq(M, np.concatenate([-r, np.zeros(len(cols))]), rcond=None)[0]
                 trial = z.copy()
-                trial[cols] += step * dz
+                trial[cols] += dz
                 new = float(_ssq(problem, jnp.asarray(trial), nu))
                 if np.isfinite(new) and new < ssq:
+                    lam = max(lam / 10.0, 1e-9)
                     break
+                lam *= 10.0
             else:
                 break
             settled = ssq - new <= rtol * new
