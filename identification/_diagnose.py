@@ -11,6 +11,9 @@ fit improve (report schema `tsa-diagnosis/1`, DESIGN.md section 5).
 4. Off-catalogue: if a structured residual remains, fit a learned correction
    inside the physics and describe it.
 5. Report, in numbers and in words.
+
+The functions of stages 2-4 are compiled in a background thread while the
+baseline is fitted (`_ahead.py`).
 """
 
 from __future__ import annotations
@@ -60,6 +63,10 @@ CORRECTION_REL = 0.05
 STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
 REPORT_Z = 5.0
+# A channel predicted with an RMS error above half its spread: the baseline
+# itself is suspect (seen once in a blind run: a stuck-load optimum, k_s and f_c
+# an order of magnitude off, that fit the training span to the noise).
+POOR_NRMSE = 0.5
 
 
 @dataclasses.dataclass
@@ -243,9 +250,15 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             st2 = _refit(models, datas, free, pairs[e2], (accepted[0], e2), train, val, opts, n_train)
             g2[e2] = _gain(first.val, st2.val)
             if g2[e2] > ACCEPT_REL:
-                accepted = (accepted[0], e2)
-                stages[accepted] = st2
                 findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
+                # Listed by how much of the validation loss each removed: the
+                # screening ranks effects one at a time, and the one chosen
+                # first can be the lesser of the two.
+                lost = stages[()].val["val_loss"] - first.val["val_loss"]
+                accepted = (
+                    (e2, accepted[0]) if first.val["val_loss"] - st2.val["val_loss"] > lost else (accepted[0], e2)
+                )
+                stages[accepted] = dataclasses.replace(st2, effects=accepted)
         timing["second_effect_s"] = time.perf_counter() - t3
     final = stages[accepted]
 
@@ -268,20 +281,20 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["correction_s"] = time.perf_counter() - t4
 
     report = _report(
-        log_name,
-        n_train,
-        n,
-        log,
-        stages[()],
-        final,
-        accepted,
-        located,
-        findings,
-        correction,
-        final_corr,
-        gains,
-        scores,
-        left_patterns,
+        log_name=log_name,
+        n_train=n_train,
+        n=n,
+        log=log,
+        base=stages[()],
+        final=final,
+        accepted=accepted,
+        located=located,
+        findings=findings,
+        correction=correction,
+        final_corr=final_corr,
+        gains=gains,
+        scores=scores,
+        left_patterns=left_patterns,
     )
     timing["total_s"] = time.perf_counter() - t_start
     timing["waited_for_compile_ahead_s"] = ahead.waited_s
@@ -558,6 +571,7 @@ def correction_summary(corr: dict) -> tuple[str, dict]:
 
 
 def _report(
+    *,
     log_name,
     n_train,
     n,
@@ -612,6 +626,13 @@ def _report(
         }
         if final_corr:
             final_block["correction"] = "learned (see correction)"
+    report["warnings"] = [
+        f"the baseline predicts the validation {L.NAMES[c]} poorly (RMS error {100 * v:.0f} % of its spread): "
+        "its parameters may sit in a wrong optimum that the training windows' state corrections hide; "
+        "compare them with what the rig should have before trusting the diagnosis"
+        for c, v in base.val["val_nrmse"].items()
+        if v > POOR_NRMSE
+    ]
     report["summary"] = _summary(report, located, accepted, findings, correction, final_corr)
     return report
 
@@ -681,6 +702,7 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
                 f"{100 * best['improvement']:+.1f} %, is within what noise gives)."
             )
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
+    parts += [f"Warning: {w}." for w in report["warnings"]]
     return " ".join(parts)
 
 

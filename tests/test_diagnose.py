@@ -127,3 +127,4 @@ def test_report_follows_the_schema(case, tmp_path):
         assert f["effect"] in CASES
     nr = back["baseline"]["val_nrmse"]
     assert back["baseline"]["val_loss"] == pytest.approx(sum(v * v for v in nr.values()) / 4)
+    assert back["warnings"] == [], "a sound baseline raises no warning"
