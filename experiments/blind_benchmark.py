@@ -39,6 +39,9 @@ from identification._diagnose import diagnose_log  # noqa: E402
 from tsa_jax._effects import EFFECT_NAMES  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
+LABELS = list(EFFECT_NAMES) + ["none"]  # what diagnose can name (top-1)
+TRUTHS = list(EFFECT_NAMES) + ["control"]  # what a case can hold (rows of the confusion matrix)
+
 
 def run_case(kind, rng, fraction=None, duration=60.0):
     rig, values = scenarios.random_rig(rng)
@@ -153,13 +156,11 @@ def main(argv=None):
 
 
 def summarise(cases, ss, args, wall, complete):
-    labels = list(EFFECT_NAMES) + ["none"]
-    truths = list(EFFECT_NAMES) + ["control"]
-    confusion = {t: {lab: 0 for lab in labels} for t in truths}
+    confusion = {t: {lab: 0 for lab in LABELS} for t in TRUTHS}
     for c in cases:
         k = c["truth"]["kind"]
         if k in confusion:
-            confusion[k][c["top1"] if c["top1"] in labels else "none"] += 1
+            confusion[k][c["top1"] if c["top1"] in LABELS else "none"] += 1
     per_effect = {}
     for e in EFFECT_NAMES:
         mine = sorted((c for c in cases if c["truth"]["kind"] == e), key=lambda c: c["truth"]["size"])
@@ -228,12 +229,10 @@ def _median(cases, key):
 
 def report(results):
     confusion, per_effect = results["confusion"], results["per_effect"]
-    labels = list(EFFECT_NAMES) + ["none"]
-    truths = list(EFFECT_NAMES) + ["control"]
     print("\nconfusion (rows: truth, columns: top-1 named):")
-    print(f"{'':22s}" + "".join(f"{lab[:6]:>7s}" for lab in labels))
-    for t in truths:
-        print(f"{t:22s}" + "".join(f"{confusion[t][lab]:7d}" for lab in labels))
+    print(f"{'':22s}" + "".join(f"{lab[:6]:>7s}" for lab in LABELS))
+    for t in TRUTHS:
+        print(f"{t:22s}" + "".join(f"{confusion[t][lab]:7d}" for lab in LABELS))
     print("\nper effect: top-1 (moderate sizes), detection limit")
     for e, d in per_effect.items():
         lim = "-" if d["detection_limit"] is None else f"{d['detection_limit']:.3g} {d['unit']}"

@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._candidates import _init_masks, _sensitivities, _step_masks
-from ._correction import _linearise, _ssq
-from ._fit import Problem, jacobian, predict, simulate_windows
+from ._correction import _linearise
+from ._fit import Problem, _sum_squares, jacobian, predict, simulate_windows
 
 
 class Ahead:
@@ -85,7 +85,7 @@ def schedule(ahead: Ahead, train: Problem, val: Problem, y0, n_masks: int, rtol:
         def learned():
             c = correction
             _compile(_linearise, c.train, c.z0, nu)
-            _compile(_ssq, c.train, c.z0, nu)
+            _compile(_sum_squares, c.train, (c.z0, nu))
             _compile(simulate_windows, c.train, c.z0, nu)
             _compile(predict, c.val, c.z0)
 

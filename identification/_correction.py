@@ -28,7 +28,7 @@ import numpy as np
 import tsa_jax as T
 from tsa_jax._effects import OMEGA_EPS, V_EPS
 
-from ._fit import Problem, residuals
+from ._fit import Problem, _sum_squares, residuals
 
 GROUPS = ("load_static", "load_friction", "shaft_static", "shaft_friction")
 
@@ -142,12 +142,6 @@ def _linearise(problem: Problem, z, nu):
     return f(z), jax.jacfwd(f)(z)
 
 
-@eqx.filter_jit
-def _ssq(problem: Problem, z, nu):
-    r = residuals((z, nu), problem)
-    return jnp.sum(r * r)
-
-
 def fit_groups(problem: Problem, masks: np.ndarray, z0, nu, max_iter: int = 6, rtol: float = 1e-3, report=None):
     """Fit each row of `masks` (the active columns of `z`) from `z0`, the window
     nuisances held at `nu`, by Levenberg-Marquardt on the host: the Jacobian
@@ -167,13 +161,14 @@ def fit_groups(problem: Problem, masks: np.ndarray, z0, nu, max_iter: int = 6, r
             if it:
                 r, J = (np.asarray(a) for a in _linearise(problem, jnp.asarray(z), nu))
             A = J[:, cols]
-            D = np.maximum(np.linalg.norm(A, axis=0), 1e-12 * max(np.linalg.norm(A, axis=0).max(), 1e-300))
+            norms = np.linalg.norm(A, axis=0)
+            D = np.maximum(norms, 1e-12 * max(norms.max(), 1e-300))
             for _ in range(8):
                 M = np.concatenate([A, np.sqrt(lam) * np.diag(D)])
                 dz = np.linalg.lstsq(M, np.concatenate([-r, np.zeros(len(cols))]), rcond=None)[0]
                 trial = z.copy()
                 trial[cols] += dz
-                new = float(_ssq(problem, jnp.asarray(trial), nu))
+                new = float(_sum_squares(problem, (jnp.asarray(trial), nu)))
                 if np.isfinite(new) and new < ssq:
                     lam = max(lam / 10.0, 1e-9)
                     break
