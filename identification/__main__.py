@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -69,6 +70,9 @@ def parser() -> Parser:
     d.add_argument("-o", "--output", required=True, type=Path, help="report.json to write")
     d.add_argument("--plots", type=Path, metavar="DIR", help="write figures (PNG) into DIR")
     d.add_argument("--train", type=float, default=0.7, help="training fraction of the log (default 0.7)")
+    d.add_argument(
+        "--substeps", type=int, default=5, help="integration substeps per sample (default 5; more for a stiff string)"
+    )
     d.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -157,11 +161,17 @@ def _diagnose(args) -> int:
     from tsa_jax.logs import read_log
 
     from ._diagnose import diagnose_log
+    from ._fit import DEFAULT_OPTIONS
 
     log = read_log(args.log)
     if not 0.2 <= args.train <= 0.9:
         raise ValueError("--train must be between 0.2 and 0.9")
-    report = diagnose_log(log, args.log, train_fraction=args.train, plots=args.plots, progress=not args.quiet)
+    if args.substeps < 1:
+        raise ValueError("--substeps must be positive")
+    options = dataclasses.replace(DEFAULT_OPTIONS, substeps=args.substeps)
+    report = diagnose_log(
+        log, args.log, train_fraction=args.train, plots=args.plots, progress=not args.quiet, options=options
+    )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2) + "\n")
     print(report["summary"])

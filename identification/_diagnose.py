@@ -45,7 +45,7 @@ from ._fit import (
     values_of,
 )
 from ._fitlogs import BASELINE_FREE, models_for, start_values
-from ._tsa import TSAFitModel
+from ._tsa import TSAFitModel, stiffness_warning
 
 SCHEMA = "tsa-diagnosis/1"
 EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
@@ -218,6 +218,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     for k, e in enumerate(effects):
         singles[(e,)] = _stage((e,), train, val, masks[k], zs[k], y_base[1])
     timing["candidates_s"] = time.perf_counter() - t2
+    t_refit = time.perf_counter()
     findings, accepted = [], ()
     gains = {e: _gain(stages[()].val, singles[(e,)].val) for e in effects}
     # The screening fits held the window nuisances: refit the leading candidates
@@ -228,6 +229,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         singles[(e,)] = _refit(models, datas, free, singles[(e,)], (e,), train, val, opts, n_train)
         gains[e] = _gain(stages[()].val, singles[(e,)].val)
     good = [e for e in leaders if gains[e] > ACCEPT_REL and _moved(singles[(e,)].values, e)]
+    timing["refit_leaders_s"] = time.perf_counter() - t_refit
     if good:
         accepted = (max(good, key=lambda e: gains[e]),)
     for e in sorted(effects, key=lambda e: -gains[e]):
@@ -295,6 +297,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         gains=gains,
         scores=scores,
         left_patterns=left_patterns,
+        h=log.dt / opts.substeps,
     )
     timing["total_s"] = time.perf_counter() - t_start
     timing["waited_for_compile_ahead_s"] = ahead.waited_s
@@ -586,6 +589,7 @@ def _report(
     gains,
     scores,
     left_patterns,
+    h,
 ) -> dict:
     t = log.t
     split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
@@ -633,6 +637,9 @@ def _report(
         for c, v in base.val["val_nrmse"].items()
         if v > POOR_NRMSE
     ]
+    stiff = stiffness_warning(final.values, log.meta.rig, h)
+    if stiff:
+        report["warnings"].append(stiff)
     report["summary"] = _summary(report, located, accepted, findings, correction, final_corr)
     return report
 

@@ -32,6 +32,7 @@ from ._progress import Progress
 
 DIVERGED = 1e3  # residual (in noise standard deviations) of a non-finite output
 CHUNK = 5  # optimiser steps per compiled call
+WARMUP_STEPS = 10  # with `FitModel.hold_first` held, before everything is free
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,12 +142,14 @@ def residuals(y, problem: Problem):
     z, nu = y
     if nu is None:
         nu = problem.nu_fixed
-    out, _ = simulate_windows(problem, z, nu)
+    out, per_log = simulate_windows(problem, z, nu)
     r = (out - problem.y) * problem.weight
     # Diverged windows: a large constant, so the step is rejected and its
     # derivative is zero instead of NaN.
     r = jnp.where(jnp.isfinite(r), r, DIVERGED * (problem.weight > 0)).ravel()
-    return jnp.concatenate([r, problem.prior * problem.mask * z])
+    h = problem.dt / problem.substeps
+    barrier = jax.vmap(lambda m, p: m.penalties(p, h))(problem.models, per_log).ravel()
+    return jnp.concatenate([r, problem.prior * problem.mask * z, barrier])
 
 
 @eqx.filter_jit
@@ -365,8 +368,12 @@ def fit(
             d = d if spans is None else d.span(*spans[j])  # only the data being fitted
             for k, v in m.initial_guess(d, values).items():
                 guess.setdefault(k, []).append(v)
+        # an estimate outside the parameter's bounds (a flat direction of the
+        # equation error, e.g. k_s 3e12 N/m on a soft rig) says nothing
+        guess = {k: float(np.median(v)) for k, v in guess.items() if k in free}
+        guess = {k: v for k, v in guess.items() if specs[k].lower <= v <= specs[k].upper}
         if guess:
-            candidates.append({**values, **{k: float(np.median(v)) for k, v in guess.items() if k in free}})
+            candidates.append({**values, **guess})
     # Start from whichever candidate explains the data better (the given start
     # or the equation-error estimates).
     scores = [float(_sum_squares(problem, initial_point(problem, c))) for c in candidates]
@@ -376,6 +383,20 @@ def fit(
     sigma = np.stack([d.sigma for d in datas])  # (logs, C)
     passes = 2 if options.reweight else 1
     total_steps = 0
+    hold = models[0].hold_first() if y0 is None else ()
+    if any(n in free for n in hold):
+        # Warm-up with these held at their start: fitted together from a poor
+        # start, the guide friction and the string's stiffness can lock the load
+        # in place (f_c ~ 10 N, k_s a tenth of the truth) before the motor's
+        # constants have moved, a basin the fit does not leave.
+        start = values_of(problem, y[0])  # held where the chosen start has them
+        fixed = {**problem.fixed, **{n: start[n] for n in hold if n in free}}
+        mask = problem.mask * jnp.asarray([n not in hold for n in free], problem.mask.dtype)
+        warm = eqx.tree_at(lambda p: (p.mask, p.fixed), problem, (mask, fixed))
+        progress = Progress(f"{label} warm-up", WARMUP_STEPS, options.progress)
+        y, ssq, steps, _ = _minimise(warm, y, dataclasses.replace(options, max_steps=WARMUP_STEPS), progress)
+        total_steps += steps
+        progress.close(f"{progress.label}: loss {float(ssq) / win.scored:.4g} after {steps} steps")
     for k in range(passes):
         progress = Progress(label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress)
         y, ssq, steps, ok = _minimise(problem, y, options, progress)

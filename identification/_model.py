@@ -13,6 +13,7 @@ from __future__ import annotations
 import abc
 
 import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
@@ -51,6 +52,17 @@ class FitModel(eqx.Module):
         """Parameters whose only trace at sample period `dt` lies below what the
         data resolve, with the reason; they are held, not fitted. Default: none."""
         return {}
+
+    def hold_first(self) -> tuple[str, ...]:
+        """Parameters held at their start for a few steps before the rest of the
+        fit frees them (when they can trap a fit from a poor start). Default: none."""
+        return ()
+
+    def penalties(self, params, h) -> Array:
+        """Residuals (in noise units) that are zero wherever the fixed-step
+        integrator with substep `h` [s] is valid for `params`, and grow steeply
+        outside; appended to the fit's residuals. Default: none."""
+        return jnp.zeros(0, h.dtype)
 
     def initial_guess(self, data: LogData, values: dict[str, float]) -> dict[str, float]:
         """Starting values from the data where the model can say (equation error);

@@ -25,6 +25,29 @@ from ._idim import equation_error_estimates
 from ._model import FitModel
 
 OUTPUT_COLUMNS = ("theta_rad", "i_A", "x_m", "f_N")
+STRING_OMEGA_H = 1.2  # largest omega_s h a fit may reach (see `penalties`)
+PENALTY_WEIGHT = 1e9  # residual 1e5 at 1 % past the limit: its square outweighs a fit's data term (1e8-1e9 at a start)
+
+
+def string_mode_ratio(k_s, n, m, h):
+    """`omega_s h / STRING_OMEGA_H`, `omega_s = sqrt(n k_s / m)` [rad/s]: the string's
+    axial mode against the substep `h` [s]; 1 is as far as a fit may go."""
+    return h * jnp.sqrt(n * k_s / m) / STRING_OMEGA_H
+
+
+def stiffness_warning(values: dict, rig, h: float) -> str | None:
+    """A sentence when the fitted k_s sits at the limit `penalties` sets (the data
+    pushed it there: either they say little about it, the string being near rigid
+    beside a soft spring, or they want a stiffer string than substeps of `h` [s]
+    resolve), else None."""
+    ratio = float(string_mode_ratio(values["k_s"], rig.n_strands, rig.load_mass_kg, h))
+    if ratio < 0.98:
+        return None
+    return (
+        f"the fitted string stiffness k_s = {values['k_s']:.3g} N/m sits at the largest that "
+        f"{1e3 * h:.2g} ms integration substeps resolve on a {rig.load_mass_kg:.2g} kg load: the log "
+        "may not determine it, or it wants a stiffer string (more --substeps raise the limit)"
+    )
 
 
 def rest_state(theta: np.ndarray, x: np.ndarray, f: np.ndarray, dt: float, min_s: float = 0.3):
@@ -122,6 +145,27 @@ class TSAFitModel(FitModel):
                 "unmodelled driver latency would explain equally"
             }
         return {}
+
+    def hold_first(self):
+        """The string and the guide: until the motor's constants fit, a huge
+        friction on a soft string (the load held in place) explains the data
+        better than the nominal values do (seen in blind runs: f_c 8-26 N)."""
+        return ("k_s", "c_s", "f_c", "c_v")
+
+    def penalties(self, params: T.Params, h) -> Array:
+        """Keeps the string's axial mode resolved: `omega_s h <= STRING_OMEGA_H`,
+        `omega_s^2 = n k_s / m`. Leapfrog (`TSAPlant.substep`) goes unstable at
+        `omega_s h = 2`, and short of that a taut-slack chatter at rest makes the
+        sensitivities explode (a blind case: k_s 3.4e5 N/m on a 0.77 kg load at h
+        = 2 ms, omega_s h = 1.9, derivatives 1e47): a fit that wanders there can
+        neither leave nor be extended. With the limit at 1.5 a dead-band fit still
+        stalled at the edge (u_dz 0.23 V for 0.8); at 1.2 it finds 0.78 V (at 1.0
+        0.80 V, but then a stiffening string's slope, kappa 5000 1/m on the test
+        rig, no longer fits under it). A barrier, not a prior: zero below."""
+        ratio = string_mode_ratio(params.k_s, self.plant.rig.n, self.plant.rig.m, h)
+        # quadratic past the limit: its Jacobian is continuous there, so the LM's
+        # linear model of it stays right across the boundary
+        return jnp.atleast_1d(PENALTY_WEIGHT * jnp.maximum(ratio - 1.0, 0.0) ** 2)
 
     def initial_guess(self, data: LogData, values):
         rig = self.plant.rig

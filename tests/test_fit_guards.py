@@ -1,0 +1,110 @@
+"""Guards that keep a fit where its integrator and its start are valid: the
+string-mode barrier, the bounds on equation-error starts, the warm-up."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from identification._fit import DEFAULT_OPTIONS, build_problem, fit, initial_point, residuals
+from identification._fitlogs import BASELINE_FREE, models_for, start_values
+from identification._tsa import PENALTY_WEIGHT, STRING_OMEGA_H, TSAFitModel, stiffness_warning
+from tsa_jax import RigConfig
+from tsa_jax.synth import SynthConfig, generate
+
+jax.config.update("jax_enable_x64", True)
+
+RIG = RigConfig(load_mass_kg=0.4, spring_k_n_per_m=800.0, spring_free_x_m=-0.01)
+H = 0.01 / DEFAULT_OPTIONS.substeps
+
+
+def k_at(ratio, rig=RIG, h=H):
+    """k_s [N/m] at which omega_s h = ratio * STRING_OMEGA_H (omega_s^2 = n k_s / m)."""
+    return (ratio * STRING_OMEGA_H / h) ** 2 * rig.load_mass_kg / rig.n_strands
+
+
+@pytest.fixture(scope="module")
+def short_log():
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=12.0, seed=3))
+    return log
+
+
+@pytest.fixture(scope="module")
+def problem(short_log):
+    models, datas = models_for([short_log])
+    values = start_values([short_log])
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
+    return build_problem(models, datas, free, values, opts)[0], values
+
+
+@pytest.mark.parametrize("ratio", [0.5, 0.99, 1.05, 1.3])
+def test_string_barrier_is_zero_inside_and_quadratic_outside(problem, ratio):
+    prob, values = problem
+    z, nu = initial_point(prob, {**values, "k_s": k_at(ratio)})
+    barrier = float(residuals((z, nu), prob)[-1])
+    assert barrier == pytest.approx(PENALTY_WEIGHT * max(ratio - 1.0, 0.0) ** 2, rel=1e-9, abs=1e-9)
+
+
+def test_string_barrier_has_a_finite_derivative(problem):
+    prob, values = problem
+    z, nu = initial_point(prob, {**values, "k_s": k_at(1.2)})
+    k = prob.free.index("k_s")
+    g = jax.grad(lambda zz: residuals((zz, nu), prob)[-1])(z)
+    # k_s = scale e^z and the ratio goes with sqrt(k_s): d/dz W (ratio - 1)^2 = W (ratio - 1) ratio
+    assert float(g[k]) == pytest.approx(PENALTY_WEIGHT * 0.2 * 1.2, rel=1e-9)
+    assert np.count_nonzero(np.asarray(g)) == 1
+
+
+def test_stiffness_warning_only_at_the_limit():
+    assert stiffness_warning({"k_s": k_at(0.9)}, RIG, H) is None
+    text = stiffness_warning({"k_s": k_at(1.0)}, RIG, H)
+    assert "--substeps" in text and f"{k_at(1.0):.3g}" in text
+
+
+@pytest.mark.parametrize(
+    "guess, n_starts", [({"k_s": 3e12}, 1), ({"k_s": 3e12, "R": 11.0}, 2), ({"k_s": 5e4, "R": 11.0}, 2)]
+)
+def test_equation_error_start_outside_the_bounds_is_dropped(short_log, monkeypatch, guess, n_starts):
+    """A k_s estimate of 3e12 N/m (a flat direction of the equation error, seen
+    on a soft rig) is no start; estimates inside the bounds still are."""
+    models, datas = models_for([short_log])
+    values = start_values([short_log])
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    monkeypatch.setattr(TSAFitModel, "initial_guess", lambda self, d, v: dict(guess))
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False, max_steps=5, reweight=False)
+    res = fit(models, datas, free, values, opts)
+    assert len(res.start["scores"]) == n_starts
+    if res.start["chosen"] == "equation error":
+        assert res.start["values"]["k_s"] < 1e7
+
+
+def test_warm_up_holds_the_string_and_guide(short_log, monkeypatch):
+    """The first WARMUP_STEPS run with k_s, c_s, f_c, c_v at their start: seen
+    through the masks the LM is given."""
+    import identification._fit as F
+
+    seen = []
+    real = F._minimise
+
+    def spy(problem, y, options, progress):
+        seen.append((np.asarray(problem.mask).copy(), {n: float(problem.fixed[n]) for n in ("k_s", "f_c")}))
+        return real(problem, y, dataclasses.replace(options, max_steps=5), progress)
+
+    monkeypatch.setattr(F, "_minimise", spy)
+    models, datas = models_for([short_log])
+    values = {**start_values([short_log]), "k_s": 3.3e4, "f_c": 0.21}
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False, equation_error_start=False)
+    fit(models, datas, free, values, opts)
+    held = [free.index(n) for n in TSAFitModel.hold_first(None)]
+    assert len(seen) == 3  # warm-up, then the two passes
+    assert np.all(seen[0][0][held] == 0) and np.all(np.delete(seen[0][0], held) == 1)
+    assert seen[0][1] == {"k_s": 3.3e4, "f_c": 0.21}
+    assert np.all(seen[1][0] == 1) and np.all(seen[2][0] == 1)
+    # warm-started fits (y0 given) skip it
+    seen.clear()
+    prob = build_problem(models, datas, free, values, opts)[0]
+    fit(models, datas, free, values, opts, y0=initial_point(prob, values))
+    assert len(seen) == 2 and all(np.all(m == 1) for m, _ in seen)
