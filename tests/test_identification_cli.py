@@ -110,3 +110,8 @@ def test_unknown_option_values_exit_2(short_log, tmp_path, capsys):
         ["simulate", "--params", str(tmp_path / "none.json"), str(short_log), "-o", str(tmp_path / "x.csv")],
         "not found",
     )
+    _one_line_error(
+        capsys,
+        ["diagnose", str(short_log), "-o", str(tmp_path / "r.json"), "--substeps", "0"],
+        "--substeps must be positive",
+    )
