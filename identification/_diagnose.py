@@ -50,10 +50,10 @@ from ._tsa import TSAFitModel, stiffness_warning
 SCHEMA = "tsa-diagnosis/1"
 EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
 # Acceptance thresholds, calibrated on effect-free synthetic logs by
-# experiments/calibrate_diagnose.py (10 random rigs, 60 s; its JSON in
-# experiments/results/): there the best candidate improved the validation loss
-# by at most 0.016 %, the learned correction (forced) by at most 0.06 %, and the
-# strongest residual pattern left had |z| = 2.8. A catalogue effect must improve
+# experiments/calibrate_diagnose.py (12 random rigs, 60 s, rerun with the fit
+# guards; its JSON in experiments/results/): there the best candidate improved
+# the validation loss by at most 0.046 %, the learned correction (forced) by at
+# most 0.063 %, and the strongest residual pattern left had |z| = 2.8. A catalogue effect must improve
 # the validation loss (relative) by ACCEPT_REL, the learned correction (many more
 # parameters) by CORRECTION_REL; the correction is tried when a pattern with
 # |z| > STRUCTURE_Z remains. Each sits well above what noise gave, for margin
