@@ -1,6 +1,7 @@
 """Blind benchmark of `diagnose`: logs drawn at run time, the truth kept from it.
 
     python experiments/blind_benchmark.py [--per-effect 4] [--controls 6] [--hidden 2] [--duration 60] [-o PATH]
+    python experiments/blind_benchmark.py --summarise RUN.json   # recompute a finished run's summary
 
 Seeds come from fresh OS entropy (recorded in the JSON so a run can be
 repeated), so no log here was seen during development. Each case is a random
@@ -125,7 +126,15 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=60.0, help="seconds per log (100 Hz)")
     p.add_argument("--entropy", type=int, help="repeat a run (default: fresh OS entropy)")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "blind_benchmark.json")
+    p.add_argument("--summarise", type=Path, help="recompute the summary of a finished run's JSON (its cases)")
     args = p.parse_args(argv)
+    if args.summarise:
+        old = json.loads(args.summarise.read_text())
+        args.duration = old["duration_s"]
+        results = summarise(old["cases"], np.random.SeedSequence(old["entropy"]), args, old["wall_s"], old["complete"])
+        args.summarise.write_text(json.dumps(results, indent=2, default=float) + "\n")
+        report(results)
+        return 0
     ss = np.random.SeedSequence(args.entropy)
     rng = np.random.default_rng(ss)
     plan = [(e, (k + 0.5) / args.per_effect) for e in EFFECT_NAMES for k in range(args.per_effect)]
@@ -205,6 +214,10 @@ def summarise(cases, ss, args, wall, complete):
                 "located": located_off_catalogue(c),
                 "improvement": c.get("correction", {}).get("improvement"),
                 "improved_30": (c.get("correction", {}).get("improvement") or 0) >= 0.3,
+                # the learned correction's gain is over the catalogue stage; from
+                # the baseline, and the share above the sensors' noise floor:
+                "improvement_from_baseline": c["reduction"],
+                "reduction_above_noise": c["reduction_above_noise"],
                 "truth": c["truth"],
                 "correction": c.get("correction"),
             }
@@ -246,7 +259,10 @@ def report(results):
     ):
         print(f"{k.replace('_', ' ')}: {results[k]}")
     for o in results["off_catalogue"]:
-        print(f"off-catalogue {o['kind']}: located {o['located']}, improvement {o['improvement']}")
+        print(
+            f"off-catalogue {o['kind']}: located {o['located']}, improvement {o['improvement']} "
+            f"(from the baseline {o.get('improvement_from_baseline')}, above noise {o.get('reduction_above_noise')})"
+        )
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import numpy as np
 
 from ._candidates import _init_masks, _sensitivities, _step_masks
 from ._correction import _linearise
-from ._fit import Problem, _sum_squares, jacobian, predict, simulate_windows
+from ._fit import CHUNK, Problem, _sum_squares, jacobian, lm_init, lm_steps, predict, simulate_windows
 
 
 class Ahead:
@@ -53,11 +53,22 @@ def _compile(f, *args) -> None:
     f.lower(*args).compile()
 
 
-def schedule(ahead: Ahead, train: Problem, val: Problem, y0, n_masks: int, rtol: float, chunk: int, correction=None):
+def schedule(
+    ahead: Ahead,
+    train: Problem,
+    val: Problem,
+    y0,
+    n_masks: int,
+    rtol: float,
+    chunk: int,
+    correction=None,
+    lm_tol=(1e-4, 1e-4),
+):
     """Queue, in the order the diagnosis needs them: the window outputs and the
     validation prediction, the score test, the vmapped candidate fit over
     `n_masks` masks, and (if given: `CorrectionProblems`) the learned
-    correction's Gauss-Newton pieces. Arguments mirror the later calls exactly
+    correction's Gauss-Newton pieces and its full refit's Levenberg-Marquardt
+    steps (at `lm_tol` = (rtol, atol) of the fit options). Arguments mirror the later calls exactly
     (same pytree structure, shapes, dtypes and static values)."""
     z, nu = y0
     F = len(train.free)
@@ -88,5 +99,8 @@ def schedule(ahead: Ahead, train: Problem, val: Problem, y0, n_masks: int, rtol:
             _compile(_sum_squares, c.train, (c.z0, nu))
             _compile(simulate_windows, c.train, c.z0, nu)
             _compile(predict, c.val, c.z0)
+            # the chosen group's full refit (`_minimise`: window states free too)
+            y = (c.z0, nu)
+            _compile(lm_steps, c.train, y, lm_init(c.train, y, *lm_tol), *lm_tol, CHUNK)
 
         ahead.submit("correction", learned)

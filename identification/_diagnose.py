@@ -37,6 +37,7 @@ from ._fit import (
     DEFAULT_OPTIONS,
     FitOptions,
     Problem,
+    _minimise,
     build_problem,
     fit,
     initial_point,
@@ -45,6 +46,7 @@ from ._fit import (
     values_of,
 )
 from ._fitlogs import BASELINE_FREE, models_for, start_values
+from ._progress import Progress
 from ._tsa import TSAFitModel, stiffness_warning
 
 SCHEMA = "tsa-diagnosis/1"
@@ -62,6 +64,7 @@ ACCEPT_REL = 0.01
 CORRECTION_REL = 0.05
 STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
+CORRECTION_STEPS = 40  # Levenberg-Marquardt steps of the chosen correction's full refit
 REPORT_Z = 5.0
 # A channel predicted with an RMS error above half its spread: the baseline
 # itself is suspect (seen once in a blind run: a stuck-load optimum, k_s and f_c
@@ -178,7 +181,8 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     sigma0 = np.stack([d.sigma for d in datas])
     train0, _, val0, _ = _problems(models, datas, free, values0, opts, n_train, n, mask0, sigma0)
     corr0 = correction_problems(log, free, values0, (), opts, n_train, n, sigma0) if allow_correction else None
-    schedule(ahead, train0, val0, initial_point(train0, values0), len(effects), SCREEN_RTOL, SCREEN_CHUNK, corr0)
+    y00 = initial_point(train0, values0)
+    schedule(ahead, train0, val0, y00, len(effects), SCREEN_RTOL, SCREEN_CHUNK, corr0, (opts.rtol, opts.atol))
 
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
@@ -496,12 +500,32 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     masks = np.stack(
         [np.concatenate([cp.mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in GROUPS]
     )
-    zs, _ = fit_groups(cp.train, masks, cp.z0, final.y[1], report=report)
+    zs, ssqs = fit_groups(cp.train, masks, cp.z0, final.y[1], report=report)
     vals_g = [_validation(cp.val, zs[k], masks[k]) for k in range(len(GROUPS))]
     gains = [_gain(final.val, v_) for v_ in vals_g]
+    # The groups were fitted with the windows' initial states held where the
+    # catalogue model left them, and those had absorbed part of the mismatch
+    # (a cable's pull became extra stretch at each window's start: in blind run
+    # 5 the held fit recovered half a cable's force and 4 % of the loss, and on
+    # another log it predicted the validation span worse than no correction).
+    # So the group that fits the training span best (the groups have the same
+    # number of weights) is refitted in full, window states free too.
+    k = int(np.argmin(ssqs))
+    pk = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[k]))
+    progress = Progress("correction refit", CORRECTION_STEPS, opts.progress)
+    y, ssq, steps, _ = _minimise(
+        pk, (zs[k], final.y[1]), dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress
+    )
+    progress.close(f"correction refit ({GROUPS[k]}): sum of squares {ssq:.6g} after {steps} steps")
+    full = _validation(cp.val, y[0], masks[k])
+    nus = [final.y[1]] * len(GROUPS)
+    if _gain(final.val, full) > gains[k]:
+        zs = zs.at[k].set(y[0])
+        nus[k], vals_g[k], gains[k] = y[1], full, _gain(final.val, full)
     best = int(np.argmax(gains))
     p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
-    vals2 = {k: float(v_) for k, v_ in values_of(p2, zs[best]).items()}
+    z_best, nu_best = zs[best], nus[best]
+    vals2 = {k: float(v_) for k, v_ in values_of(p2, z_best).items()}
     group = GROUPS[best]
     return {
         "val": vals_g[best],
@@ -514,8 +538,8 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         "mask": masks[best],
         "train": cp.train,
         "val_problem": cp.val,
-        "z": zs[best],
-        "nu": final.y[1],
+        "z": z_best,
+        "nu": nu_best,
         "group_gains": dict(zip(GROUPS, gains, strict=True)),
         "starts": (cp.starts_t, cp.starts_v),
     }

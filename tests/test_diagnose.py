@@ -5,13 +5,14 @@ report keeps the tsa-diagnosis/1 contract."""
 import json
 import math
 
+import numpy as np
 import pytest
 
 from identification._diagnose import diagnose_log
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
-from tsa_jax.synth._hidden import StickySpot
+from tsa_jax.synth._hidden import CableDrag, StickySpot
 
 # One worker runs them all, so the compiled diagnosis is reused (see Makefile: --dist loadgroup).
 pytestmark = pytest.mark.xdist_group("diagnose")
@@ -33,11 +34,13 @@ CASES = {
 RIGS = {"nonlinear_stiffness": RigConfig(spring_k_n_per_m=4000.0, spring_free_x_m=-0.01)}
 SIZE_REL = {"nonlinear_stiffness": 0.95}
 _CACHE = {}
+_LOGS = {}
 
 
 def _diagnose(name, **cfg):
     if name not in _CACHE:
         log, truth = generate(SynthConfig(rig=RIGS.get(name, RIG), duration_s=DURATION, **cfg))
+        _LOGS[name] = log
         _CACHE[name] = (diagnose_log(log, f"{name}.csv", progress=False), truth)
     return _CACHE[name]
 
@@ -79,6 +82,29 @@ def test_off_catalogue_mismatch_is_located_and_corrected():
     assert lo < 0.012 and hi > 0.006  # where it acts overlaps the sticky stretch
     assert "guide" in " ".join(corr["mechanism"])
     assert report["final"]["val_loss"] < 0.7 * report["baseline"]["val_loss"]
+
+
+def test_cable_is_located_and_its_pull_recovered():
+    # The chosen correction group is refitted with the windows' initial states
+    # free: held where the catalogue model left them, they had absorbed the
+    # cable's pull (on this log the held fit alone recovers under half of it).
+    cable = CableDrag(x_h=0.008)
+    report, _ = _diagnose(
+        "cable", seed=14, hidden=cable, hidden_weights=(250.0,), hidden_info={"kind": "cable", "k": 250.0}
+    )
+    corr = report["correction"]
+    assert corr["accepted"] and corr["improvement"] > 0.3, corr
+    static = corr["groups"].get("load_static")
+    assert static is not None, corr["description"]
+    lo, hi = static["region"]["x"]
+    assert lo > 0.008  # acts above the knee, pulling the load down
+    assert "pulling the load down" in corr["description"] and "cable" in " ".join(corr["mechanism"])
+    # its size, read as the report reads it (the profile less its median over
+    # the training span's 1-99 % range of x), against the cable's own
+    log = _LOGS["cable"]
+    x = np.linspace(*np.quantile(log.x[: int(round(0.7 * len(log)))], [0.01, 0.99]), 200)
+    pull = -250.0 * np.maximum(x - 0.008, 0.0)
+    assert static["peak"] == pytest.approx(np.max(np.abs(pull - np.median(pull))), rel=0.25)
 
 
 def _check(obj, shape, where="report"):
