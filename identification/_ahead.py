@@ -68,8 +68,8 @@ def schedule(
     validation prediction, the score test, the vmapped candidate fit over
     `n_masks` masks, and (if given: `CorrectionProblems`) the learned
     correction's Gauss-Newton pieces and its full refit's Levenberg-Marquardt
-    steps (at `lm_tol` = (rtol, atol) of the fit options). Arguments mirror the later calls exactly
-    (same pytree structure, shapes, dtypes and static values)."""
+    steps (at `lm_tol` = (rtol, atol) of the fit options). Arguments mirror the
+    later calls exactly (same pytree structure, shapes, dtypes and static values)."""
     z, nu = y0
     F = len(train.free)
     masks = jnp.asarray(np.ones((n_masks, F)))

@@ -181,8 +181,8 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     sigma0 = np.stack([d.sigma for d in datas])
     train0, _, val0, _ = _problems(models, datas, free, values0, opts, n_train, n, mask0, sigma0)
     corr0 = correction_problems(log, free, values0, (), opts, n_train, n, sigma0) if allow_correction else None
-    y00 = initial_point(train0, values0)
-    schedule(ahead, train0, val0, y00, len(effects), SCREEN_RTOL, SCREEN_CHUNK, corr0, (opts.rtol, opts.atol))
+    y0 = initial_point(train0, values0)
+    schedule(ahead, train0, val0, y0, len(effects), SCREEN_RTOL, SCREEN_CHUNK, corr0, (opts.rtol, opts.atol))
 
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
@@ -518,13 +518,12 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     )
     progress.close(f"correction refit ({GROUPS[k]}): sum of squares {ssq:.6g} after {steps} steps")
     full = _validation(cp.val, y[0], masks[k])
-    nus = [final.y[1]] * len(GROUPS)
-    if _gain(final.val, full) > gains[k]:
-        zs = zs.at[k].set(y[0])
-        nus[k], vals_g[k], gains[k] = y[1], full, _gain(final.val, full)
+    refitted = _gain(final.val, full) > gains[k]
+    if refitted:
+        vals_g[k], gains[k] = full, _gain(final.val, full)
     best = int(np.argmax(gains))
     p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
-    z_best, nu_best = zs[best], nus[best]
+    z_best, nu_best = y if refitted and best == k else (zs[best], final.y[1])
     vals2 = {k: float(v_) for k, v_ in values_of(p2, z_best).items()}
     group = GROUPS[best]
     return {
