@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 
-from identification._diagnose import diagnose_log  # noqa: E402
+from identification._diagnose import ACCEPT_REL, diagnose_log, validation_loss  # noqa: E402
 from tsa_jax._effects import EFFECT_NAMES  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
@@ -44,7 +44,8 @@ LABELS = list(EFFECT_NAMES) + ["none"]  # what diagnose can name (top-1)
 TRUTHS = list(EFFECT_NAMES) + ["control"]  # what a case can hold (rows of the confusion matrix)
 
 
-def run_case(kind, rng, fraction=None, duration=60.0):
+def draw_case(kind, rng, fraction=None, duration=60.0):
+    """The synthetic rig's configuration of one case and what is true of it."""
     rig, values = scenarios.random_rig(rng)
     seed = int(rng.integers(1 << 31))
     truth = {"kind": kind}
@@ -59,7 +60,12 @@ def run_case(kind, rng, fraction=None, duration=60.0):
     cfg = dataclasses.replace(
         scenarios.config(rig, values, seed, duration=duration, hidden=hidden), noise_seed=int(rng.integers(1 << 31))
     )
-    log, _ = generate(cfg)
+    return cfg, truth
+
+
+def run_case(kind, rng, fraction=None, duration=60.0):
+    cfg, truth = draw_case(kind, rng, fraction, duration)
+    log, truth_doc = generate(cfg)
     t0 = time.perf_counter()
     rep = diagnose_log(log, f"{kind}.csv", progress=False)
     wall = time.perf_counter() - t0
@@ -75,6 +81,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "reduction": 1 - final / base,
         "noise_floor_val_loss": floor,
         "reduction_above_noise": 1 - (final - floor) / (base - floor) if base > floor else None,
+        **oracle(log, truth_doc, kind, base),
         "mismatch": rep["mismatch"][:2],
         "wall_s": wall,
         "summary": rep["summary"],
@@ -88,6 +95,19 @@ def run_case(kind, rng, fraction=None, duration=60.0):
             "mechanism": c["mechanism"],
         }
     return out
+
+
+def oracle(log, truth_doc, kind, base) -> dict:
+    """The validation loss of the true model (true values, true effect), predicted
+    as diagnose predicts: what a perfect diagnosis reaches. The effect is
+    detectable only where that beats the baseline by the acceptance margin;
+    below it no method can name it from this log. None off the catalogue."""
+    if kind not in EFFECT_NAMES and kind != "control":
+        return {"oracle_val_loss": None, "oracle_reduction": None, "detectable": None}
+    effects = (kind,) if kind in EFFECT_NAMES else ()
+    loss = validation_loss(log, truth_doc["truth"]["values"], effects)["val_loss"]
+    gain = 1 - loss / base
+    return {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > ACCEPT_REL)}
 
 
 def noise_floor(log, clean, span) -> float:
@@ -127,41 +147,68 @@ def main(argv=None):
     p.add_argument("--entropy", type=int, help="repeat a run (default: fresh OS entropy)")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "blind_benchmark.json")
     p.add_argument("--summarise", type=Path, help="recompute the summary of a finished run's JSON (its cases)")
+    p.add_argument(
+        "--add-oracle", action="store_true", help="with --summarise: regenerate the run's logs, add the oracle first"
+    )
     args = p.parse_args(argv)
+    if args.add_oracle and not args.summarise:
+        p.error("--add-oracle needs --summarise RUN.json")
     if args.summarise:
-        old = json.loads(args.summarise.read_text())
+        old = add_oracle(args.summarise, args) if args.add_oracle else json.loads(args.summarise.read_text())
         args.duration = old["duration_s"]
         results = summarise(old["cases"], np.random.SeedSequence(old["entropy"]), args, old["wall_s"], old["complete"])
         args.summarise.write_text(json.dumps(results, indent=2, default=float) + "\n")
         report(results)
         return 0
     ss = np.random.SeedSequence(args.entropy)
-    rng = np.random.default_rng(ss)
-    plan = [(e, (k + 0.5) / args.per_effect) for e in EFFECT_NAMES for k in range(args.per_effect)]
-    plan += [("control", None)] * args.controls + [(h, None) for h in ("sticky", "cable") for _ in range(args.hidden)]
-    order = rng.permutation(len(plan))
     print(f"entropy {ss.entropy} (repeat with --entropy)", flush=True)
     cases = []
     t0 = time.perf_counter()
-    for j, idx in enumerate(order):
-        kind, frac = plan[idx]
-        case = run_case(kind, np.random.default_rng(rng.integers(1 << 63)), frac, args.duration)
+    planned = list(_plan(ss, args))
+    for j, (kind, frac, rng_case) in enumerate(planned):
+        case = run_case(kind, rng_case, frac, args.duration)
         cases.append(case)
         tag = f"{case['truth'].get('size', ''):.3g}" if "size" in case["truth"] else ""
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         print(
-            f"[{j + 1}/{len(plan)}] {kind} {tag} -> {case['top1']} "
+            f"[{j + 1}/{len(planned)}] {kind} {tag} -> {case['top1']} "
             f"(val loss -{100 * case['reduction']:.0f} %, {case['wall_s']:.0f} s, peak memory {rss:.1f} GiB)",
             flush=True,
         )
         # every case is kept as it ends (a long run that dies loses nothing);
         # the compiled functions serve every rig of the same log length
-        results = summarise(cases, ss, args, time.perf_counter() - t0, complete=j + 1 == len(plan))
+        results = summarise(cases, ss, args, time.perf_counter() - t0, complete=j + 1 == len(planned))
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(json.dumps(results, indent=2, default=float) + "\n")
     report(results)
     print(f"wrote {args.output}")
     return 0
+
+
+def _plan(ss, args):
+    """`(kind, size fraction, its generator)` per case, in the run's order."""
+    rng = np.random.default_rng(ss)
+    plan = [(e, (k + 0.5) / args.per_effect) for e in EFFECT_NAMES for k in range(args.per_effect)]
+    plan += [("control", None)] * args.controls + [(h, None) for h in ("sticky", "cable") for _ in range(args.hidden)]
+    for idx in rng.permutation(len(plan)):
+        yield (*plan[idx], np.random.default_rng(rng.integers(1 << 63)))
+
+
+def add_oracle(path: Path, args) -> dict:
+    """Regenerate a finished run's logs from its entropy and add each case's
+    oracle (the true model's validation loss) without diagnosing again."""
+    old = json.loads(path.read_text())
+    for key in ("per_effect", "controls", "hidden"):
+        setattr(args, key, old.get("plan", {}).get(key, getattr(args, key)))
+    ss = np.random.SeedSequence(old["entropy"])
+    for case, (kind, frac, rng_case) in zip(old["cases"], _plan(ss, args), strict=False):
+        cfg, truth = draw_case(kind, rng_case, frac, old["duration_s"])
+        if truth != case["truth"]:
+            raise ValueError(f"{path}: case {truth} does not regenerate as recorded ({case['truth']}); wrong plan?")
+        log, truth_doc = generate(cfg)
+        case.update(oracle(log, truth_doc, kind, case["baseline_val_loss"]))
+        print(f"{kind}: oracle reduction {case['oracle_reduction']}, named {case['top1']}", flush=True)
+    return old
 
 
 def summarise(cases, ss, args, wall, complete):
@@ -180,8 +227,13 @@ def summarise(cases, ss, args, wall, complete):
             if all(found[k:]):
                 limit = mine[k]["truth"]["size"]
                 break
+        visible = [c for c in mine if c.get("detectable")]
         per_effect[e] = {
             "cases": len(mine),
+            # among the cases where the true model beats the baseline by the
+            # acceptance margin (the rest no method could name from the log)
+            "detectable": len(visible) if any("detectable" in c for c in mine) else None,
+            "top1_detectable": float(np.mean([c["top1"] == e for c in visible])) if visible else None,
             "top1_all": float(np.mean(found)) if mine else None,
             "top1_moderate": float(np.mean([c["top1"] == e for c in moderate])) if moderate else None,
             "detection_limit": limit,
@@ -208,6 +260,13 @@ def summarise(cases, ss, args, wall, complete):
         ),
         # the share of the loss that any model could remove: above the sensors' noise
         "median_reduction_above_noise_with_effect": _median(with_effect, "reduction_above_noise"),
+        # what the true model itself removes (the ceiling for any diagnosis), and
+        # the reductions over the detectable cases only
+        "median_oracle_reduction_with_effect": _median(with_effect, "oracle_reduction"),
+        "median_val_loss_reduction_detectable": _median([c for c in with_effect if c.get("detectable")], "reduction"),
+        "median_oracle_reduction_detectable": _median(
+            [c for c in with_effect if c.get("detectable")], "oracle_reduction"
+        ),
         "off_catalogue": [
             {
                 "kind": c["truth"]["kind"],
@@ -225,6 +284,7 @@ def summarise(cases, ss, args, wall, complete):
         ],
         "wall_s": wall,
         "complete": complete,
+        "plan": {"per_effect": args.per_effect, "controls": args.controls, "hidden": args.hidden},
         "duration_s": args.duration,
         "wall_per_case_s": {
             "median": float(np.median([c["wall_s"] for c in cases])),
@@ -246,16 +306,20 @@ def report(results):
     print(f"{'':22s}" + "".join(f"{lab[:6]:>7s}" for lab in LABELS))
     for t in TRUTHS:
         print(f"{t:22s}" + "".join(f"{confusion[t][lab]:7d}" for lab in LABELS))
-    print("\nper effect: top-1 (moderate sizes), detection limit")
+    print("\nper effect: top-1 (moderate sizes), detection limit, top-1 where detectable (cases)")
     for e, d in per_effect.items():
         lim = "-" if d["detection_limit"] is None else f"{d['detection_limit']:.3g} {d['unit']}"
-        print(f"  {e:22s} {d['top1_moderate']!s:>5s}  limit {lim}")
+        vis = f"{d.get('top1_detectable')!s:>5s} ({d.get('detectable')})"
+        print(f"  {e:22s} {d['top1_moderate']!s:>5s}  limit {lim:14s}  {vis}")
     print(f"false acceptance on controls: {results['false_acceptance_controls']}")
     for k in (
         "median_val_loss_reduction_with_effect",
         "median_val_loss_reduction_moderate",
         "median_val_loss_reduction_when_named",
         "median_reduction_above_noise_with_effect",
+        "median_oracle_reduction_with_effect",
+        "median_val_loss_reduction_detectable",
+        "median_oracle_reduction_detectable",
     ):
         print(f"{k.replace('_', ' ')}: {results[k]}")
     for o in results["off_catalogue"]:

@@ -5,7 +5,7 @@ generic over `FitModel`s; `TSAFitModel` is the built-in rig.
 """
 
 from ._data import LogData, Windows, cut_windows
-from ._diagnose import diagnose_log
+from ._diagnose import diagnose_log, validation_loss
 from ._fit import FitOptions, FitResult, Problem, fit, residuals, simulate_windows
 from ._fitlogs import BASELINE_FREE, fit_logs, params_document, start_values
 from ._idim import equation_error_estimates
@@ -27,6 +27,7 @@ __all__ = [
     "Windows",
     "cut_windows",
     "diagnose_log",
+    "validation_loss",
     "equation_error_estimates",
     "fit",
     "fit_k_tau",

@@ -160,6 +160,29 @@ def diagnose_log(
         ahead.close()
 
 
+def validation_loss(log, values: dict, effects=(), train_fraction: float = 0.7, options: FitOptions = DEFAULT_OPTIONS):
+    """`val_loss` (and `val_nrmse`) of the model with `effects` at the physical
+    `values` over the validation span, predicted exactly as `diagnose` predicts it
+    (windows from the data's states); effects not named are off. With a synthetic log's true values and
+    effects, this is the loss a perfect diagnosis would reach: the effect is
+    detectable at all only where it beats the baseline by the acceptance margin."""
+    unknown = [e for e in effects if e not in EFFECTS]
+    if unknown:
+        raise ValueError(f"unknown effects {unknown}: the catalogue has {', '.join(EFFECTS)}")
+    n = len(log)
+    n_train = int(round(train_fraction * n))
+    models, datas = models_for([log], tuple(EFFECTS))
+    start = start_values([log])
+    own = {n for e in effects for n in EFFECTS[e].internal}
+    # the other effects are off, whatever `values` holds for them
+    vals = {**start, **{k: float(v) for k, v in values.items() if k in start and (k not in EFFECT_PARAMS or k in own)}}
+    free = BASELINE_FREE + EFFECT_PARAMS
+    mask = _mask(free, effects)
+    sigma = np.stack([d.sigma for d in datas])
+    _, _, val, _ = _problems(models, datas, free, vals, options, n_train, n, mask, sigma)
+    return _validation(val, initial_point(val, vals)[0], mask)
+
+
 def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, allow_correction, force_correction):
     t_start = time.perf_counter()
     timing = {}

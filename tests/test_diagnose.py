@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from identification._diagnose import diagnose_log
+from identification._diagnose import diagnose_log, validation_loss
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
@@ -154,3 +154,23 @@ def test_report_follows_the_schema(case, tmp_path):
     nr = back["baseline"]["val_nrmse"]
     assert back["baseline"]["val_loss"] == pytest.approx(sum(v * v for v in nr.values()) / 4)
     assert back["warnings"] == [], "a sound baseline raises no warning"
+
+
+def test_validation_loss_reproduces_the_report_and_the_truth_reaches_the_final_fit():
+    report, truth = _diagnose(
+        "asymmetric_friction",
+        seed=11,
+        values=effects_from_public({"asymmetric_friction": CASES["asymmetric_friction"]}),
+    )
+    log = _LOGS["asymmetric_friction"]
+    base = report["baseline"]["val_loss"]
+    again = validation_loss(log, report["baseline"]["params"])
+    assert again["val_loss"] == pytest.approx(base, rel=1e-9)
+    assert again["val_nrmse"] == pytest.approx(report["baseline"]["val_nrmse"], rel=1e-9)
+    # the true model predicts the validation span about as well as the final fit,
+    # and without its effect (the rest still true) much worse
+    oracle = validation_loss(log, truth["truth"]["values"], ("asymmetric_friction",))["val_loss"]
+    assert oracle == pytest.approx(report["final"]["val_loss"], rel=0.2)
+    assert validation_loss(log, truth["truth"]["values"])["val_loss"] > 2 * oracle
+    with pytest.raises(ValueError, match="unknown effects"):
+        validation_loss(log, truth["truth"]["values"], ("cable_drag",))
