@@ -267,6 +267,10 @@ def summarise(cases, ss, args, wall, complete):
         "median_oracle_reduction_detectable": _median(
             [c for c in with_effect if c.get("detectable")], "oracle_reduction"
         ),
+        # diagnose's reduction as a share of the true model's, case by case
+        "median_share_of_oracle_detectable": _median(
+            [{"share": c["reduction"] / c["oracle_reduction"]} for c in with_effect if c.get("detectable")], "share"
+        ),
         "off_catalogue": [
             {
                 "kind": c["truth"]["kind"],
@@ -320,6 +324,7 @@ def report(results):
         "median_oracle_reduction_with_effect",
         "median_val_loss_reduction_detectable",
         "median_oracle_reduction_detectable",
+        "median_share_of_oracle_detectable",
     ):
         print(f"{k.replace('_', ' ')}: {results[k]}")
     for o in results["off_catalogue"]:
