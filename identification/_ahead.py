@@ -11,6 +11,9 @@ the fit instead of following it. `jax` caches the executable of `f.lower(...)
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -47,6 +50,25 @@ class Ahead:
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def still_compiling() -> bool:
+    """A compile-ahead thread is still running a job (after `close`, one the
+    diagnosis no longer needs: pending jobs are cancelled, a running XLA
+    compilation cannot be)."""
+    return any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate())
+
+
+def finish(code: int):
+    """Exit a command-line run with `code`. The interpreter would join the
+    compile-ahead thread first, waiting out a compilation nobody needs (the
+    learned correction's, 15-30 s, on a log that needed no correction); with
+    one still running, the output is flushed and the process ends at once."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if still_compiling():
+        os._exit(code)
+    sys.exit(code)
 
 
 def _compile(f, *args) -> None:

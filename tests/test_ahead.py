@@ -1,6 +1,10 @@
 """Compile ahead (identification/_ahead.py): a function compiled in the background
 thread is found by the later call, and a job's error reaches the stage."""
 
+import subprocess
+import sys
+import time
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -59,3 +63,33 @@ def test_disabled_runs_nothing():
     ahead.wait("job")
     ahead.close()
     assert ran == []
+
+
+EXIT_SCRIPT = """
+import sys, time
+from identification._ahead import Ahead, finish, still_compiling
+ahead = Ahead()
+ahead.submit("slow", lambda: time.sleep(60))  # a compilation nobody will wait for
+ahead.submit("never", lambda: print("ran a cancelled job"))
+time.sleep(0.2)
+ahead.close()
+print("busy" if still_compiling() else "idle", flush=True)
+finish(int(sys.argv[1]))
+"""
+
+
+@pytest.mark.parametrize("code", [0, 2])
+def test_a_command_exits_without_waiting_for_an_unneeded_compilation(code):
+    """`finish` ends the process with its code, not after the running job (60 s);
+    the job queued behind it never runs."""
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", EXIT_SCRIPT, str(code)], capture_output=True, text=True, timeout=50)
+    assert out.returncode == code, out.stderr
+    assert out.stdout.split() == ["busy"]
+    assert time.perf_counter() - t0 < 40
+
+
+def test_finish_exits_normally_when_nothing_compiles():
+    script = "from identification._ahead import Ahead, finish\na = Ahead()\na.close()\nfinish(3)"
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=50)
+    assert out.returncode == 3, out.stderr
