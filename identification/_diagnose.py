@@ -84,7 +84,7 @@ class Stage:
 
 def _mask(free, effects=()) -> np.ndarray:
     """1 for the baseline's parameters and those of `effects`, among the names `free`."""
-    own = {n for e in effects for n in EFFECTS[e].internal}
+    own = {name for e in effects for name in EFFECTS[e].internal}
     return np.array([1.0 if n in BASELINE_FREE or n in own else 0.0 for n in free])
 
 
@@ -162,10 +162,11 @@ def diagnose_log(
 
 def validation_loss(log, values: dict, effects=(), train_fraction: float = 0.7, options: FitOptions = DEFAULT_OPTIONS):
     """`val_loss` (and `val_nrmse`) of the model with `effects` at the physical
-    `values` over the validation span, predicted exactly as `diagnose` predicts it
-    (windows from the data's states); effects not named are off. With a synthetic log's true values and
-    effects, this is the loss a perfect diagnosis would reach: the effect is
-    detectable at all only where it beats the baseline by the acceptance margin."""
+    `values` over the validation span, predicted exactly as `diagnose` predicts
+    it (windows from the data's states); effects not named are off. With a
+    synthetic log's true values and effects, this is the loss a perfect
+    diagnosis would reach: the effect is detectable at all only where it beats
+    the baseline by the acceptance margin."""
     unknown = [e for e in effects if e not in EFFECTS]
     if unknown:
         raise ValueError(f"unknown effects {unknown}: the catalogue has {', '.join(EFFECTS)}")
@@ -173,7 +174,7 @@ def validation_loss(log, values: dict, effects=(), train_fraction: float = 0.7, 
     n_train = int(round(train_fraction * n))
     models, datas = models_for([log], tuple(EFFECTS))
     start = start_values([log])
-    own = {n for e in effects for n in EFFECTS[e].internal}
+    own = {name for e in effects for name in EFFECTS[e].internal}
     # the other effects are off, whatever `values` holds for them
     vals = {**start, **{k: float(v) for k, v in values.items() if k in start and (k not in EFFECT_PARAMS or k in own)}}
     free = BASELINE_FREE + EFFECT_PARAMS
