@@ -12,7 +12,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test,dev]'
 	touch $(STAMP)
 
+# demo_out is emptied first: no plot of an earlier run (say, of a correction this
+# run did not fit) is left beside the new ones.
 demo: $(STAMP)
+	rm -rf demo_out
 	$(PY) -m identification diagnose examples/example.csv -o demo_out/report.json --plots demo_out
 
 test: $(STAMP)
