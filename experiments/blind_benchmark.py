@@ -222,11 +222,7 @@ def summarise(cases, ss, args, wall, complete):
         mine = sorted((c for c in cases if c["truth"]["kind"] == e), key=lambda c: c["truth"]["size"])
         moderate = [c for c in mine if c["truth"]["fraction"] >= 1 / 3]
         found = [c["top1"] == e for c in mine]
-        limit = None
-        for k in range(len(mine)):
-            if all(found[k:]):
-                limit = mine[k]["truth"]["size"]
-                break
+        limit = scenarios.smallest_from([c["truth"]["size"] for c in mine], found)
         visible = [c for c in mine if c.get("detectable")]
         per_effect[e] = {
             "cases": len(mine),

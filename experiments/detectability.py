@@ -11,9 +11,9 @@ effect could gain: a fitted baseline absorbs part of it (a nonlinear stiffness
 all of it on these rigs: a refitted linear k_s leaves a stretch error under the
 x encoder's step; the blind benchmark's oracle, over the fitted baseline, is the
 achievable figure). Where even this bound stays under the acceptance margin
-(1 %), no diagnosis can name the effect from such a log. Reported per effect: that visibility per size (median
-and range over rigs) and the smallest size from which the median clears the
-margin. Synthetic rigs and sensors (tsa_jax.synth), not real ones.
+(1 %), no diagnosis can name the effect from such a log. Reported per effect:
+that visibility per size (median and range over rigs) and the smallest size
+from which the median clears the margin. Synthetic rigs and sensors (tsa_jax.synth), not real ones.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -45,7 +44,7 @@ def visibility(effect: str, fraction: float, rng: np.random.Generator, duration:
     """One rig, one size: the validation loss with the true effect and without it."""
     rig, values = scenarios.random_rig(rng)
     lo, hi = scenarios.SIZES[effect][1:3]
-    size = math.exp(math.log(lo / 3) + fraction * (math.log(3 * hi) - math.log(lo / 3)))
+    size = scenarios.log_between(lo / 3, 3 * hi, fraction)
     values.update(scenarios.effect_values(effect, size, values, rng))
     seed = int(rng.integers(1 << 31))
     cfg = dataclasses.replace(scenarios.config(rig, values, seed, duration=duration), noise_seed=seed + 1)
@@ -88,9 +87,7 @@ def main(argv=None):
             print(f"{e:22s} {cases[0]['size']:10.4g} {scenarios.SIZES[e][3]:5s} gain median "
                   f"{100 * np.median(g):7.3f} %  [{100 * min(g):.3f}, {100 * max(g):.3f}]", flush=True)  # fmt: skip
         visible = [r["size"] for r in rows if r["median_gain"] > ACCEPT_REL]
-        first = next(
-            (r["size"] for k, r in enumerate(rows) if all(q["median_gain"] > ACCEPT_REL for q in rows[k:])), None
-        )
+        first = scenarios.smallest_from([r["size"] for r in rows], [r["median_gain"] > ACCEPT_REL for r in rows])
         out[e] = {
             "param": scenarios.SIZES[e][0],
             "unit": scenarios.SIZES[e][3],

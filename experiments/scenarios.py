@@ -43,10 +43,20 @@ def random_rig(rng: np.random.Generator) -> tuple[RigConfig, dict]:
     return rig, values
 
 
+def log_between(lo: float, hi: float, fraction: float) -> float:
+    """The size `fraction` of the way from `lo` to `hi` on a log scale."""
+    return float(math.exp(math.log(lo) + fraction * (math.log(hi) - math.log(lo))))
+
+
 def effect_size(rng: np.random.Generator, effect: str, fraction: float | None = None) -> float:
     name, lo, hi, _ = SIZES[effect]
-    f = rng.uniform() if fraction is None else fraction
-    return float(math.exp(math.log(lo) + f * (math.log(hi) - math.log(lo))))
+    return log_between(lo, hi, rng.uniform() if fraction is None else fraction)
+
+
+def smallest_from(sizes, ok):
+    """The smallest of the ascending `sizes` from which every `ok` holds (None if
+    the largest fails): a detection limit."""
+    return next((s for k, s in enumerate(sizes) if all(ok[k:])), None)
 
 
 def effect_values(effect: str, size: float, values: dict, rng: np.random.Generator) -> dict:

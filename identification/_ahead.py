@@ -25,6 +25,8 @@ from ._candidates import _init_masks, _sensitivities, _step_masks
 from ._correction import _linearise
 from ._fit import CHUNK, Problem, _sum_squares, jacobian, lm_init, lm_steps, predict, simulate_windows
 
+THREAD = "compile-ahead"  # the background thread's name prefix
+
 
 class Ahead:
     """Jobs run one after another in one background thread; `wait(key)` blocks
@@ -32,7 +34,7 @@ class Ahead:
     what is being compiled for it. `enabled=False` runs nothing."""
 
     def __init__(self, enabled: bool = True):
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix="compile-ahead") if enabled else None
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix=THREAD) if enabled else None
         self._jobs: dict[str, Future] = {}
         self.waited_s = 0.0  # how long the stages stood waiting for a compilation
 
@@ -56,7 +58,7 @@ def still_compiling() -> bool:
     """A compile-ahead thread is still running a job (after `close`, one the
     diagnosis no longer needs: pending jobs are cancelled, a running XLA
     compilation cannot be)."""
-    return any(t.name.startswith("compile-ahead") and t.is_alive() for t in threading.enumerate())
+    return any(t.name.startswith(THREAD) and t.is_alive() for t in threading.enumerate())
 
 
 def finish(code: int):

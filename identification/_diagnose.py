@@ -82,9 +82,14 @@ class Stage:
     val: dict
 
 
+def _own(effects) -> set[str]:
+    """The internal parameter names of `effects`."""
+    return {name for e in effects for name in EFFECTS[e].internal}
+
+
 def _mask(free, effects=()) -> np.ndarray:
     """1 for the baseline's parameters and those of `effects`, among the names `free`."""
-    own = {name for e in effects for name in EFFECTS[e].internal}
+    own = _own(effects)
     return np.array([1.0 if n in BASELINE_FREE or n in own else 0.0 for n in free])
 
 
@@ -174,7 +179,7 @@ def validation_loss(log, values: dict, effects=(), train_fraction: float = 0.7, 
     n_train = int(round(train_fraction * n))
     models, datas = models_for([log], tuple(EFFECTS))
     start = start_values([log])
-    own = {name for e in effects for name in EFFECTS[e].internal}
+    own = _own(effects)
     # the other effects are off, whatever `values` holds for them
     vals = {**start, **{k: float(v) for k, v in values.items() if k in start and (k not in EFFECT_PARAMS or k in own)}}
     free = BASELINE_FREE + EFFECT_PARAMS
@@ -542,9 +547,10 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     )
     progress.close(f"correction refit ({GROUPS[k]}): sum of squares {ssq:.6g} after {steps} steps")
     full = _validation(cp.val, y[0], masks[k])
-    refitted = _gain(final.val, full) > gains[k]
+    gain_full = _gain(final.val, full)
+    refitted = gain_full > gains[k]
     if refitted:
-        vals_g[k], gains[k] = full, _gain(final.val, full)
+        vals_g[k], gains[k] = full, gain_full
     best = int(np.argmax(gains))
     p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
     z_best, nu_best = y if refitted and best == k else (zs[best], final.y[1])
