@@ -2,6 +2,7 @@
 
     python experiments/blind_benchmark.py [--per-effect 4] [--controls 6] [--hidden 2] [--duration 60] [-o PATH]
     python experiments/blind_benchmark.py --summarise RUN.json   # recompute a finished run's summary
+    python experiments/blind_benchmark.py --rerun RUN.json --kinds cable -o NEW.json  # those cases, this code
 
 Seeds come from fresh OS entropy (recorded in the JSON so a run can be
 repeated), so no log here was seen during development. Each case is a random
@@ -13,8 +14,11 @@ log. Reported: the confusion matrix, top-1 accuracy per effect at moderate sizes
 (upper two thirds of the log range), false acceptance on controls, the median
 validation-loss reduction when an effect is present, the detection limit per
 effect (smallest size from which every larger one was named), and for the
-off-catalogue cases whether the mismatch was located (channel, region) and
-improved >= 30 % by the learned correction. Synthetic rigs, not real ones.
+off-catalogue cases whether the mismatch was located (channel, region; how
+far the correction's region sets in from a cable's knee, and its overlap with a
+sticky stretch) and improved >= 30 % by the learned correction. `--rerun`
+diagnoses chosen cases of a finished run again, with the present code, on the
+same logs. Synthetic rigs, not real ones.
 """
 
 from __future__ import annotations
@@ -138,6 +142,21 @@ def located_off_catalogue(case) -> bool:
     return hi > t["x_h"]
 
 
+def region_error(case) -> dict:
+    """How closely the correction's region matches the mechanism's: for a cable,
+    where it sets in against the knee (m); for a sticky stretch, the Jaccard
+    overlap of the two x intervals. None where no correction was accepted."""
+    t, c = case["truth"], case.get("correction")
+    want = "load_friction" if t["kind"] == "sticky" else "load_static"
+    if not c or not c["accepted"] or want not in c["groups"]:
+        return {}
+    lo, hi = c["groups"][want]["x"]
+    if t["kind"] == "cable":
+        return {"knee_error_m": lo - t["x_h"]}
+    inter = max(0.0, min(hi, t["hi"]) - max(lo, t["lo"]))
+    return {"region_jaccard": inter / (max(hi, t["hi"]) - min(lo, t["lo"]))}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--per-effect", type=int, default=4)
@@ -150,9 +169,16 @@ def main(argv=None):
     p.add_argument(
         "--add-oracle", action="store_true", help="with --summarise: regenerate the run's logs, add the oracle first"
     )
+    p.add_argument("--rerun", type=Path, help="diagnose again, with this code, cases of a finished run (its logs)")
+    p.add_argument("--kinds", help="with --rerun: only the cases of these kinds (comma-separated)")
+    p.add_argument("--cases", help="with --rerun: only these cases (comma-separated indices in the run's order)")
     args = p.parse_args(argv)
     if args.add_oracle and not args.summarise:
         p.error("--add-oracle needs --summarise RUN.json")
+    if (args.kinds or args.cases) and not args.rerun:
+        p.error("--kinds and --cases need --rerun RUN.json")
+    if args.rerun:
+        return rerun(args)
     if args.summarise:
         old = add_oracle(args.summarise, args) if args.add_oracle else json.loads(args.summarise.read_text())
         args.duration = old["duration_s"]
@@ -197,11 +223,8 @@ def _plan(ss, args):
 def add_oracle(path: Path, args) -> dict:
     """Regenerate a finished run's logs from its entropy and add each case's
     oracle (the true model's validation loss) without diagnosing again."""
-    old = json.loads(path.read_text())
-    for key in ("per_effect", "controls", "hidden"):
-        setattr(args, key, old.get("plan", {}).get(key, getattr(args, key)))
-    ss = np.random.SeedSequence(old["entropy"])
-    for case, (kind, frac, rng_case) in zip(old["cases"], _plan(ss, args), strict=False):
+    old, _, recorded = _recorded(path, args)
+    for case, kind, frac, rng_case in recorded:
         cfg, truth = draw_case(kind, rng_case, frac, old["duration_s"])
         if truth != case["truth"]:
             raise ValueError(f"{path}: case {truth} does not regenerate as recorded ({case['truth']}); wrong plan?")
@@ -209,6 +232,51 @@ def add_oracle(path: Path, args) -> dict:
         case.update(oracle(log, truth_doc, kind, case["baseline_val_loss"]))
         print(f"{kind}: oracle reduction {case['oracle_reduction']}, named {case['top1']}", flush=True)
     return old
+
+
+def _recorded(path: Path, args):
+    """`(recorded case, kind, fraction, generator)` of a finished run, in its order."""
+    old = json.loads(path.read_text())
+    for key in ("per_effect", "controls", "hidden"):
+        setattr(args, key, old.get("plan", {}).get(key, getattr(args, key)))
+    args.duration = old["duration_s"]
+    ss = np.random.SeedSequence(old["entropy"])
+    return old, ss, [(case, *rest) for case, rest in zip(old["cases"], _plan(ss, args), strict=False)]
+
+
+def rerun(args) -> int:
+    """Diagnose again, with the present code, the cases of a finished run (their
+    logs regenerated from its entropy; each truth checked against the record),
+    to measure a change on the cases it targets. The new JSON keeps each case's
+    recorded outcome under `recorded`."""
+    old, ss, recorded = _recorded(args.rerun, args)
+    kinds = set(args.kinds.split(",")) if args.kinds else None
+    unknown = kinds - set(TRUTHS) - {"sticky", "cable"} if kinds else set()
+    if unknown:
+        raise SystemExit(f"--kinds: unknown {sorted(unknown)}; known: {', '.join([*TRUTHS, 'sticky', 'cable'])}")
+    index = {int(k) for k in args.cases.split(",")} if args.cases else None
+    chosen = [r for j, r in enumerate(recorded) if (kinds is None or r[1] in kinds) and (index is None or j in index)]
+    if not chosen:
+        raise SystemExit(f"{args.rerun}: no case of the run matches --kinds/--cases")
+    cases, t0 = [], time.perf_counter()
+    for j, (was, kind, frac, rng_case) in enumerate(chosen):
+        case = run_case(kind, rng_case, frac, args.duration)
+        if case["truth"] != was["truth"]:
+            raise ValueError(f"{args.rerun}: case {case['truth']} does not regenerate as recorded ({was['truth']})")
+        case["recorded"] = {k: was.get(k) for k in ("accepted", "reduction", "correction")}
+        cases.append(case)
+        print(
+            f"[{j + 1}/{len(chosen)}] {kind}: {was['accepted']} -> {case['accepted']}, val loss "
+            f"-{100 * was['reduction']:.0f} % -> -{100 * case['reduction']:.0f} % ({case['wall_s']:.0f} s)",
+            flush=True,
+        )
+        results = summarise(cases, ss, args, time.perf_counter() - t0, complete=j + 1 == len(chosen))
+        results.update(rerun_of=str(args.rerun), kinds=sorted(kinds) if kinds else None, indices=args.cases)
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    report(results)
+    print(f"wrote {args.output}")
+    return 0
 
 
 def summarise(cases, ss, args, wall, complete):
@@ -271,6 +339,7 @@ def summarise(cases, ss, args, wall, complete):
             {
                 "kind": c["truth"]["kind"],
                 "located": located_off_catalogue(c),
+                **region_error(c),
                 "improvement": c.get("correction", {}).get("improvement"),
                 "improved_30": (c.get("correction", {}).get("improvement") or 0) >= 0.3,
                 # the learned correction's gain is over the catalogue stage; from
@@ -325,7 +394,9 @@ def report(results):
         print(f"{k.replace('_', ' ')}: {results[k]}")
     for o in results["off_catalogue"]:
         print(
-            f"off-catalogue {o['kind']}: located {o['located']}, improvement {o['improvement']} "
+            f"off-catalogue {o['kind']}: located {o['located']} "
+            f"{', '.join(f'{k} {v:.3g}' for k, v in o.items() if k in ('knee_error_m', 'region_jaccard'))}, "
+            f"improvement {o['improvement']} "
             f"(from the baseline {o.get('improvement_from_baseline')}, above noise {o.get('reduction_above_noise')})"
         )
 

@@ -127,7 +127,49 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
             "profile": profile,
             "grid": grid,
         }
+        ramp = hinge(grid, profile) if g.endswith("static") and peak > 0 else None
+        if ramp is not None:
+            # A force that sets in at a knee and grows from there (a cable, a
+            # second spring): where it acts starts at the knee, not where it is
+            # largest (the top of the stroke).
+            out[g].update(
+                ramp,
+                active_range=[ramp["knee"], float(grid[-1])]
+                if ramp["side"] == "above"
+                else [float(grid[0]), ramp["knee"]],
+                sign=float(np.sign(ramp["slope"])),
+                peak=float(abs(ramp["slope"]) * ramp["reach"]),
+            )
     return out
+
+
+HINGE_R2 = 0.95
+
+
+def hinge(grid: np.ndarray, profile: np.ndarray, min_r2: float = HINGE_R2) -> dict | None:
+    """The best hinge `c + s max(g - k, 0)` (side "above") or `c + s max(k - g, 0)`
+    ("below") through `profile`, least squares over knees `k` on the grid (its
+    outer tenths excluded), if it explains at least `min_r2` of the profile's
+    variance and clearly more than a straight line (that has no knee); else
+    None. Returns knee, slope (per unit of the grid's variable), side, the
+    distance it acts over (reach) and r2."""
+    sst = float(np.sum((profile - profile.mean()) ** 2))
+    if sst <= 0:
+        return None
+    n, best = grid.size, None
+    for side, sgn in (("above", 1.0), ("below", -1.0)):
+        for k in grid[n // 10 : n - n // 10]:
+            h = np.maximum(sgn * (grid - k), 0.0)
+            A = np.stack([np.ones_like(grid), h], axis=1)
+            coef, *_ = np.linalg.lstsq(A, profile, rcond=None)
+            r2 = 1.0 - float(np.sum((A @ coef - profile) ** 2)) / sst
+            if best is None or r2 > best["r2"]:
+                reach = float(grid[-1] - k if side == "above" else k - grid[0])
+                best = {"knee": float(k), "slope": float(coef[1]), "side": side, "reach": reach, "r2": r2}
+    # a straight line over the whole range (an extra spring) has no knee
+    line = np.polyval(np.polyfit(grid, profile, 1), grid)
+    r2_line = 1.0 - float(np.sum((line - profile) ** 2)) / sst
+    return best if best["r2"] >= min_r2 and best["r2"] - r2_line > 0.005 else None
 
 
 def _all_names(lib: FeatureLibrary):

@@ -314,6 +314,13 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     else:
         final_corr = None
     timing["correction_s"] = time.perf_counter() - t4
+    if final_corr and accepted:
+        t5 = time.perf_counter()
+        accepted, final_corr = _withdraw(
+            log, accepted, stages, final_corr, findings, free, opts, n_train, n, base.sigma, say
+        )
+        correction, final = final_corr, stages[accepted]
+        timing["withdraw_s"] = time.perf_counter() - t5
 
     report = _report(
         log_name=log_name,
@@ -365,6 +372,60 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         if correction is not None:
             report["plots"].append(str(plot_correction(plots, correction)))
     return report
+
+
+# Catalogue effects whose term a correction group can itself represent: there the
+# correction refitted without the effect takes its part over, so a backward
+# test cannot tell them apart, and the named mechanism is kept as the better
+# explanation of the same thing (motor Coulomb friction is a shaft_friction
+# profile that does not depend on twist; in blind run 7 the test withdrew a true
+# 4.2 mN m of it).
+REPRESENTS = {
+    "shaft_friction": ("motor_coulomb", "strand_friction", "deadzone"),
+    "load_friction": ("asymmetric_friction",),
+}
+
+
+def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sigma, say):
+    """Backward elimination once the learned correction is in: a catalogue effect
+    that adds less than ACCEPT_REL to the validation loss on top of it is
+    withdrawn (its finding says so), and the correction refitted without it;
+    effects the correction's group could represent (REPRESENTS) are not tested.
+    Without this, the catalogue stage's take on part of an unlisted mechanism
+    stayed in the diagnosis: on each of the four cables of blind runs 6 and 7,
+    radius growth, asymmetric friction or the stiffening was named first."""
+    group = next(iter(corr["groups"]))
+    while True:
+        testable = [e for e in accepted if e not in REPRESENTS.get(group, ())]
+        if not testable:
+            break
+        trials = {}
+        for e in testable:
+            rest = tuple(a for a in accepted if a != e)
+            say(f"withdraw {e}? refitting the correction without it")
+            # from the correction's own solution, the effect switched off
+            start = ({**corr["values"], **{k: 0.0 for k in _own((e,))}}, corr["nu"])
+            trials[e] = _fit_correction(
+                log, rest, stages[rest], free, opts, n_train, n, sigma, say, groups=(group,), start=start
+            )
+        adds = {k: _gain(t["val"], corr["val"]) for k, t in trials.items()}
+        for f in findings:
+            if f["effect"] in adds and f["accepted"]:
+                f["gain_over_correction"] = adds[f["effect"]]
+        e = min(adds, key=adds.get)
+        say(f"{e} adds {100 * adds[e]:+.2f} % on top of the learned correction")
+        if adds[e] > ACCEPT_REL:
+            break
+        old, corr = corr, dict(trials[e], accepted=True)
+        accepted = corr["effects"]
+        for f in findings:
+            if f["effect"] == e and f["accepted"]:
+                f.update(
+                    accepted=False,
+                    withdrawn="with the learned correction in, dropping it changes the validation loss by "
+                    f"{100 * (trials[e]['val']['val_loss'] / old['val']['val_loss'] - 1):+.2f} %",
+                )
+    return accepted, corr
 
 
 def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
@@ -519,18 +580,26 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
     return CorrectionProblems(lib, xr, tr, wn, train, st_t, val, st_v, mask, z0)
 
 
-def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say):
+def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS, start=None):
+    """The learned correction on top of `final` (the model with `accepted`): each
+    of `groups` fitted, the best refitted in full. With `start` (physical values
+    of every parameter, weights included, and the windows' nuisances) and one
+    group, only the full refit, from there."""
     cp = correction_problems(log, free, final.values, accepted, opts, n_train, n, sigma)
-    report = lambda g, it, q: say(f"correction {GROUPS[g]}: step {it}, sum of squares {q:.6g}")  # noqa: E731
+    report = lambda g, it, q: say(f"correction {groups[g]}: step {it}, sum of squares {q:.6g}")  # noqa: E731
     # One candidate per feature group (load or shaft; static or friction-like);
     # the group that predicts the validation span best is the description
     # (which balance, which variables).
     group_of = [w.rstrip("0123456789") for w in cp.weights]
     masks = np.stack(
-        [np.concatenate([cp.mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in GROUPS]
+        [np.concatenate([cp.mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in groups]
     )
-    zs, ssqs = fit_groups(cp.train, masks, cp.z0, final.y[1], report=report)
-    vals_g = [_validation(cp.val, zs[k], masks[k]) for k in range(len(GROUPS))]
+    nu0 = final.y[1] if start is None else start[1]
+    if start is None:
+        zs, ssqs = fit_groups(cp.train, masks, cp.z0, nu0, report=report)
+    else:
+        zs, ssqs = jnp.stack([initial_point(cp.train, start[0])[0]]), np.zeros(1)
+    vals_g = [_validation(cp.val, zs[k], masks[k]) for k in range(len(groups))]
     gains = [_gain(final.val, v_) for v_ in vals_g]
     # The groups were fitted with the windows' initial states held where the
     # catalogue model left them, and those had absorbed part of the mismatch
@@ -542,10 +611,8 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     k = int(np.argmin(ssqs))
     pk = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[k]))
     progress = Progress("correction refit", CORRECTION_STEPS, opts.progress)
-    y, ssq, steps, _ = _minimise(
-        pk, (zs[k], final.y[1]), dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress
-    )
-    progress.close(f"correction refit ({GROUPS[k]}): sum of squares {ssq:.6g} after {steps} steps")
+    y, ssq, steps, _ = _minimise(pk, (zs[k], nu0), dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
+    progress.close(f"correction refit ({groups[k]}): sum of squares {ssq:.6g} after {steps} steps")
     full = _validation(cp.val, y[0], masks[k])
     gain_full = _gain(final.val, full)
     refitted = gain_full > gains[k]
@@ -553,9 +620,9 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         vals_g[k], gains[k] = full, gain_full
     best = int(np.argmax(gains))
     p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
-    z_best, nu_best = y if refitted and best == k else (zs[best], final.y[1])
+    z_best, nu_best = y if refitted and best == k else (zs[best], nu0)
     vals2 = {k: float(v_) for k, v_ in values_of(p2, z_best).items()}
-    group = GROUPS[best]
+    group = groups[best]
     return {
         "val": vals_g[best],
         "gain": gains[best],
@@ -569,7 +636,8 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         "val_problem": cp.val,
         "z": z_best,
         "nu": nu_best,
-        "group_gains": dict(zip(GROUPS, gains, strict=True)),
+        "group_gains": dict(zip(groups, gains, strict=True)),
+        "effects": tuple(accepted),
         "starts": (cp.starts_t, cp.starts_v),
     }
 
@@ -603,20 +671,41 @@ def correction_summary(corr: dict) -> tuple[str, dict]:
             "peak": d["peak"],
             "unit": d["unit"],
         }
+        if "knee" in d:  # a ramp: where it sets in, which way, and how steeply
+            out[g]["ramp"] = {k: d[k] for k in ("knee", "side", "slope", "r2")}
         if g == "load_friction":
             parts.append(f"extra friction on the load of up to {size} for {region}, opposing the motion")
             mech.append(f"a rough or sticky stretch of the guide ({region})")
         elif g == "load_static":
             way = "down" if d["sign"] < 0 else "up"
-            parts.append(f"an extra force pulling the load {way}, up to {size}, for {region}, whatever the motion")
-            mech.append(
-                "a cable, hose or spring acting on the load"
-                if way == "down"
-                else "a support or magnet lifting the load" + f" ({region})"
-            )
+            if "knee" in d:
+                knee, slope = f"x = {1e3 * d['knee']:.1f} mm", f"{1e-3 * abs(d['slope']):.2g} N per mm"
+                parts.append(
+                    f"an extra force pulling the load {way} that sets in {d['side']} {knee} and grows by {slope} "
+                    f"from there (up to {size}), whatever the motion"
+                )
+                mech.append(
+                    f"a cable, hose or second spring that engages {d['side']} {knee}"
+                    if way == "down"
+                    else f"a support or spring that lifts the load {d['side']} {knee}"
+                )
+            else:
+                parts.append(f"an extra force pulling the load {way}, up to {size}, for {region}, whatever the motion")
+                mech.append(
+                    "a cable, hose or spring acting on the load"
+                    if way == "down"
+                    else "a support or magnet lifting the load" + f" ({region})"
+                )
         elif g == "shaft_friction":
             parts.append(f"extra friction torque in the drive of up to {size} for {region}")
             mech.append(f"the strands rubbing or a tight spot in the drive ({region})")
+        elif "knee" in d:
+            knee = f"{d['knee'] / (2 * math.pi):.1f} rev"
+            slope = f"{1e3 * abs(d['slope']) * 2 * math.pi:.2g} mN m per rev"
+            parts.append(
+                f"an extra twist-dependent torque that sets in {d['side']} {knee} and grows by {slope} (up to {size})"
+            )
+            mech.append(f"the string's torque deviating from the helix model {d['side']} {knee}, e.g. strand crossing")
         else:
             parts.append(f"an extra twist-dependent torque of up to {size} for {region}")
             mech.append(f"the string's torque deviating from the helix model ({region}), e.g. strand crossing")
@@ -741,6 +830,11 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
             parts.append(
                 f"{_WORDS[f['effect']](f['params'])[0].upper()}{_WORDS[f['effect']](f['params'])[1:]}; "
                 f"modelling it cuts the validation error by {cut}."
+            )
+    for f in findings:
+        if f.get("withdrawn"):
+            parts.append(
+                f"{f['effect'].replace('_', ' ').capitalize()} was accepted first and then withdrawn: {f['withdrawn']}."
             )
     if final_corr:
         words, _ = correction_summary(correction)

@@ -96,15 +96,23 @@ def test_cable_is_located_and_its_pull_recovered():
     assert corr["accepted"] and corr["improvement"] > 0.3, corr
     static = corr["groups"].get("load_static")
     assert static is not None, corr["description"]
-    lo, hi = static["region"]["x"]
-    assert lo > 0.008  # acts above the knee, pulling the load down
+    # read as a ramp: where it sets in (the knee, not the top of the stroke where
+    # it is largest), which way and how steeply, against the cable's own
+    ramp = static["ramp"]
+    assert ramp["side"] == "above" and ramp["knee"] == pytest.approx(0.008, abs=1.5e-3), ramp
+    assert ramp["slope"] == pytest.approx(-250.0, rel=0.15), ramp
+    assert static["region"]["x"][0] == ramp["knee"]
     assert "pulling the load down" in corr["description"] and "cable" in " ".join(corr["mechanism"])
-    # its size, read as the report reads it (the profile less its median over
-    # the training span's 1-99 % range of x), against the cable's own
+    # its size: the pull at the top of the training span's 1-99 % range of x
     log = _LOGS["cable"]
-    x = np.linspace(*np.quantile(log.x[: int(round(0.7 * len(log)))], [0.01, 0.99]), 200)
-    pull = -250.0 * np.maximum(x - 0.008, 0.0)
-    assert static["peak"] == pytest.approx(np.max(np.abs(pull - np.median(pull))), rel=0.25)
+    top = np.quantile(log.x[: int(round(0.7 * len(log)))], 0.99)
+    assert static["peak"] == pytest.approx(250.0 * (top - 0.008), rel=0.2)
+    # an effect accepted before the correction stays only if it adds to it
+    for f in report["findings"]:
+        if f["accepted"]:
+            assert f["gain_over_correction"] > 0.01, f
+        if f.get("withdrawn"):
+            assert f["effect"] not in report["final"]["effects"] and "withdrawn" in report["summary"]
 
 
 def _check(obj, shape, where="report"):
