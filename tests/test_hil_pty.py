@@ -143,15 +143,26 @@ TRACK_RMS_MM, TRACK_MAX_MM = 1.0, 3.0
 
 
 def test_sine_run_tracks_and_logs(emulator, controller, tmp_path):
-    emu = emulator("--pretwist-rev", "12", *NOISY)
-    log = tmp_path / "run.csv"
-    summary = tmp_path / "summary.json"
-    p = run_host(*host_args(emu, controller, log, 10, "sine:amp=0.005,period=4", "--summary", str(summary),
-                            "--max-missing", "25"))  # fmt: skip
-    assert p.returncode == 0, p.stderr
-    assert "completed 10 s" in p.stdout
-    res = json.loads(summary.read_text())
-    assert res["tracking"]["rms_mm"] < TRACK_RMS_MM and res["tracking"]["max_mm"] < TRACK_MAX_MM, res["tracking"]
+    # The emulator integrates the rig in wall-clock time: starved of the CPU by
+    # the suite's compiles on the other worker, its plant runs ahead of the loop
+    # (once 2.7 mm RMS in `make test`, 0.1-0.6 mm alone). One more run on a miss;
+    # both runs' figures are in the message if that misses too.
+    tries = []
+    for attempt in range(2):
+        emu = emulator("--pretwist-rev", "12", *NOISY)
+        log = tmp_path / f"run{attempt}.csv"
+        summary = tmp_path / f"summary{attempt}.json"
+        p = run_host(*host_args(emu, controller, log, 10, "sine:amp=0.005,period=4", "--summary", str(summary),
+                                "--max-missing", "25"))  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        assert "completed 10 s" in p.stdout
+        res = json.loads(summary.read_text())
+        tries.append(res["tracking"])
+        if res["tracking"]["rms_mm"] < TRACK_RMS_MM and res["tracking"]["max_mm"] < TRACK_MAX_MM:
+            break
+        if attempt == 0:
+            emu.stop()
+    assert tries[-1]["rms_mm"] < TRACK_RMS_MM and tries[-1]["max_mm"] < TRACK_MAX_MM, tries
     data = read_log(log)  # tsa-log/1, as identification reads it
     assert len(data) == res["samples"] == 1000  # skipped ticks too, flagged, on the uniform grid
     assert (data.extra["skipped"] == 1).sum() == res["timing"]["skipped"]
