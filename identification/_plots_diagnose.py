@@ -117,8 +117,18 @@ def plot_correction(directory, correction) -> Path:
     for ax, (g, d) in zip(axes[:, 0], groups.items(), strict=True):
         k, unit = (1e3, "mm") if d["variable"] == "x" else (1.0, "rad")
         kv, uv = (1.0, "N") if d["unit"] == "N" else (1e3, "mN m")
-        ax.plot(d["grid"] * k, d["profile"] * kv, color="C4")
+        ax.plot(d["grid"] * k, d["profile"] * kv, color="C4", label="fitted correction")
         ax.axhline(0, color="k", lw=0.5)
+        if d["active_range"] is not None:
+            ax.axvspan(*(np.asarray(d["active_range"]) * k), color="C4", alpha=0.12, label="where it acts")
+        if "knee" in d:  # the hinge it was read by
+            sgn = 1.0 if d["side"] == "above" else -1.0
+            h = np.maximum(sgn * (d["grid"] - d["knee"]), 0.0)
+            c = np.mean(d["profile"] - d["slope"] * h)
+            ax.plot(
+                d["grid"] * k, (c + d["slope"] * h) * kv, "k--", lw=1, label=f"ramp, knee {d['knee'] * k:.1f} {unit}"
+            )
+        ax.legend(loc="best", fontsize=8)
         ax.set_xlabel(f"{d['variable']} [{unit}]")
         ax.set_ylabel(f"{g} [{uv}]")
     fig.suptitle("learned correction inside the physics (force on the load / torque on the shaft)")

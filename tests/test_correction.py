@@ -34,3 +34,16 @@ def test_a_bump_or_a_constant_is_no_ramp():
     assert hinge(X, np.full_like(X, 0.4)) is None
     # a straight line over the whole range (an extra spring) has no knee
     assert hinge(X, 50.0 * X) is None
+
+
+def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
+    import matplotlib.image as mpimg
+
+    from identification._plots_diagnose import plot_correction
+
+    profile = _smooth(0.3 - 180.0 * np.maximum(X - 0.011, 0))
+    ramp = hinge(X, profile)
+    d = {"grid": X, "profile": profile, "variable": "x", "unit": "N", "active_range": [ramp["knee"], X[-1]], **ramp}
+    path = plot_correction(tmp_path, {"groups": {"load_static": d}})
+    assert path == tmp_path / "correction.png"
+    assert mpimg.imread(path).shape[:2] == (int(2.8 * 110), 8 * 110)
