@@ -38,6 +38,7 @@ from ._fit import (
     FitOptions,
     Problem,
     _minimise,
+    _to_coord,
     build_problem,
     fit,
     initial_point,
@@ -404,7 +405,7 @@ def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sig
             rest = tuple(a for a in accepted if a != e)
             say(f"withdraw {e}? refitting the correction without it")
             # from the correction's own solution, the effect switched off
-            start = ({**corr["values"], **{k: 0.0 for k in _own((e,))}}, corr["nu"])
+            start = (corr["z"], corr["nu"], sorted(_own((e,))))
             trials[e] = _fit_correction(
                 log, rest, stages[rest], free, opts, n_train, n, sigma, say, groups=(group,), start=start
             )
@@ -582,9 +583,9 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
 
 def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS, start=None):
     """The learned correction on top of `final` (the model with `accepted`): each
-    of `groups` fitted, the best refitted in full. With `start` (physical values
-    of every parameter, weights included, and the windows' nuisances) and one
-    group, only the full refit, from there."""
+    of `groups` fitted, the best refitted in full. With `start` (a correction's
+    solution `z`, its windows' nuisances, and the names to switch off there) and
+    one group, only the full refit, from there."""
     cp = correction_problems(log, free, final.values, accepted, opts, n_train, n, sigma)
     report = lambda g, it, q: say(f"correction {groups[g]}: step {it}, sum of squares {q:.6g}")  # noqa: E731
     # One candidate per feature group (load or shaft; static or friction-like);
@@ -598,7 +599,13 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     if start is None:
         zs, ssqs = fit_groups(cp.train, masks, cp.z0, nu0, report=report)
     else:
-        zs, ssqs = jnp.stack([initial_point(cp.train, start[0])[0]]), np.zeros(1)
+        # in coordinates, not through the values: a log-scaled parameter driven
+        # to 0.0 (c_v once, in blind run 8) has no coordinate to return to
+        z = jnp.asarray(start[0])
+        for name in start[2]:
+            k = cp.train.free.index(name)
+            z = z.at[k].set(_to_coord(float(cp.train.fixed[name]), cp.train.coords[k]))
+        zs, ssqs = z[None], np.zeros(1)
     vals_g = [_validation(cp.val, zs[k], masks[k]) for k in range(len(groups))]
     gains = [_gain(final.val, v_) for v_ in vals_g]
     # The groups were fitted with the windows' initial states held where the
