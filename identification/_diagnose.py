@@ -461,12 +461,17 @@ def _gain(before: dict, after: dict) -> float:
 
 def _moved(values: dict, effect: str) -> bool:
     """The fitted effect is physical and not negligible: inside its parameter's
-    bounds (a dead band, a delay, Coulomb friction... are not negative) and at
-    least a hundredth of its typical scale (`ParamSpec.scale`)."""
+    bounds (a dead band, a delay, Coulomb friction... are not negative; nor is
+    the guide friction either way) and at least a hundredth of its typical scale
+    (`ParamSpec.scale`)."""
     for n in EFFECTS[effect].internal:
         s = T.SPECS[n]
         if not s.lower <= values[n] <= s.upper:
             return False
+    # Guide friction that pushes the load along is no friction: in blind run 8 a
+    # cable's pull was taken for f_down = -0.89 N.
+    if effect == "asymmetric_friction" and min(effect_to_public(effect, values).values()) < 0:
+        return False
     return any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
 
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from identification._diagnose import diagnose_log, validation_loss
+from identification._diagnose import _moved, diagnose_log, validation_loss
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
@@ -182,3 +182,11 @@ def test_validation_loss_reproduces_the_report_and_the_truth_reaches_the_final_f
     assert validation_loss(log, truth["truth"]["values"])["val_loss"] > 2 * oracle
     with pytest.raises(ValueError, match="unknown effects"):
         validation_loss(log, truth["truth"]["values"], ("cable_drag",))
+
+
+def test_friction_that_pushes_the_load_is_not_accepted():
+    # f_up = f_c + f_asym, f_down = f_c - f_asym: both must stay >= 0
+    assert _moved({"f_c": 0.3, "f_asym": 0.2}, "asymmetric_friction")
+    assert not _moved({"f_c": 0.3, "f_asym": 0.5}, "asymmetric_friction")  # f_down = -0.2 N
+    assert not _moved({"f_c": 0.3, "f_asym": -0.4}, "asymmetric_friction")  # f_up = -0.1 N
+    assert not _moved({"f_c": 0.3, "f_asym": 1e-6}, "asymmetric_friction")  # too small to count
