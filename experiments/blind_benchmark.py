@@ -46,6 +46,7 @@ from tsa_jax.synth import generate  # noqa: E402
 
 LABELS = list(EFFECT_NAMES) + ["none"]  # what diagnose can name (top-1)
 TRUTHS = list(EFFECT_NAMES) + ["control"]  # what a case can hold (rows of the confusion matrix)
+OFF_CATALOGUE = ("sticky", "cable")  # mechanisms outside the catalogue (scenarios.hidden_mechanism)
 
 
 def draw_case(kind, rng, fraction=None, duration=60.0):
@@ -58,7 +59,7 @@ def draw_case(kind, rng, fraction=None, duration=60.0):
         size = scenarios.effect_size(rng, kind, fraction)
         values.update(scenarios.effect_values(kind, size, values, rng))
         truth.update(size=size, fraction=fraction)
-    elif kind in ("sticky", "cable"):
+    elif kind in OFF_CATALOGUE:
         hidden = scenarios.hidden_mechanism(kind, rng)
         truth.update(hidden[2])
     cfg = dataclasses.replace(
@@ -215,7 +216,7 @@ def _plan(ss, args):
     """`(kind, size fraction, its generator)` per case, in the run's order."""
     rng = np.random.default_rng(ss)
     plan = [(e, (k + 0.5) / args.per_effect) for e in EFFECT_NAMES for k in range(args.per_effect)]
-    plan += [("control", None)] * args.controls + [(h, None) for h in ("sticky", "cable") for _ in range(args.hidden)]
+    plan += [("control", None)] * args.controls + [(h, None) for h in OFF_CATALOGUE for _ in range(args.hidden)]
     for idx in rng.permutation(len(plan)):
         yield (*plan[idx], np.random.default_rng(rng.integers(1 << 63)))
 
@@ -251,9 +252,9 @@ def rerun(args) -> int:
     recorded outcome under `recorded`."""
     old, ss, recorded = _recorded(args.rerun, args)
     kinds = set(args.kinds.split(",")) if args.kinds else None
-    unknown = kinds - set(TRUTHS) - {"sticky", "cable"} if kinds else set()
+    unknown = kinds - {*TRUTHS, *OFF_CATALOGUE} if kinds else set()
     if unknown:
-        raise SystemExit(f"--kinds: unknown {sorted(unknown)}; known: {', '.join([*TRUTHS, 'sticky', 'cable'])}")
+        raise SystemExit(f"--kinds: unknown {sorted(unknown)}; known: {', '.join([*TRUTHS, *OFF_CATALOGUE])}")
     index = {int(k) for k in args.cases.split(",")} if args.cases else None
     chosen = [r for j, r in enumerate(recorded) if (kinds is None or r[1] in kinds) and (index is None or j in index)]
     if not chosen:
@@ -308,7 +309,7 @@ def summarise(cases, ss, args, wall, complete):
         }
     controls = [c for c in cases if c["truth"]["kind"] == "control"]
     with_effect = [c for c in cases if c["truth"]["kind"] in EFFECT_NAMES]
-    hidden = [c for c in cases if c["truth"]["kind"] in ("sticky", "cable")]
+    hidden = [c for c in cases if c["truth"]["kind"] in OFF_CATALOGUE]
     results = {
         "entropy": ss.entropy,
         "cases": cases,

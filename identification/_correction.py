@@ -151,25 +151,41 @@ def hinge(grid: np.ndarray, profile: np.ndarray, min_r2: float = HINGE_R2) -> di
     ("below") through `profile`, least squares over knees `k` on the grid (its
     outer tenths excluded), if it explains at least `min_r2` of the profile's
     variance and clearly more than a straight line (that has no knee); else
-    None. Returns knee, slope (per unit of the grid's variable), side, the
-    distance it acts over (reach) and r2."""
+    None. Returns knee, slope (per unit of the grid's variable), offset `c`,
+    side, the distance it acts over (reach) and r2 (`ramp_curve` draws it)."""
     sst = float(np.sum((profile - profile.mean()) ** 2))
     if sst <= 0:
         return None
     n, best = grid.size, None
-    for side, sgn in (("above", 1.0), ("below", -1.0)):
+    for side in ("above", "below"):
         for k in grid[n // 10 : n - n // 10]:
-            h = np.maximum(sgn * (grid - k), 0.0)
+            h = _hinge_basis(grid, k, side)
             A = np.stack([np.ones_like(grid), h], axis=1)
             coef, *_ = np.linalg.lstsq(A, profile, rcond=None)
             r2 = 1.0 - float(np.sum((A @ coef - profile) ** 2)) / sst
             if best is None or r2 > best["r2"]:
                 reach = float(grid[-1] - k if side == "above" else k - grid[0])
-                best = {"knee": float(k), "slope": float(coef[1]), "side": side, "reach": reach, "r2": r2}
+                best = {
+                    "knee": float(k),
+                    "slope": float(coef[1]),
+                    "offset": float(coef[0]),
+                    "side": side,
+                    "reach": reach,
+                    "r2": r2,
+                }
     # a straight line over the whole range (an extra spring) has no knee
     line = np.polyval(np.polyfit(grid, profile, 1), grid)
     r2_line = 1.0 - float(np.sum((line - profile) ** 2)) / sst
     return best if best["r2"] >= min_r2 and best["r2"] - r2_line > 0.005 else None
+
+
+def _hinge_basis(grid, knee, side):
+    return np.maximum((grid - knee) if side == "above" else (knee - grid), 0.0)
+
+
+def ramp_curve(grid, ramp: dict) -> np.ndarray:
+    """The hinge `hinge` found, on `grid`."""
+    return ramp["offset"] + ramp["slope"] * _hinge_basis(grid, ramp["knee"], ramp["side"])
 
 
 def _all_names(lib: FeatureLibrary):

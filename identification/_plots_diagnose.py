@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import _locate as L  # noqa: E402
+from ._correction import ramp_curve  # noqa: E402
 
 SCALE = {"theta": (1.0, "rad"), "i": (1e3, "mA"), "x": (1e3, "mm"), "f": (1.0, "N")}
 STATE_LABEL = {
@@ -122,11 +123,12 @@ def plot_correction(directory, correction) -> Path:
         if d["active_range"] is not None:
             ax.axvspan(*(np.asarray(d["active_range"]) * k), color="C4", alpha=0.12, label="where it acts")
         if "knee" in d:  # the hinge it was read by
-            sgn = 1.0 if d["side"] == "above" else -1.0
-            h = np.maximum(sgn * (d["grid"] - d["knee"]), 0.0)
-            c = np.mean(d["profile"] - d["slope"] * h)
             ax.plot(
-                d["grid"] * k, (c + d["slope"] * h) * kv, "k--", lw=1, label=f"ramp, knee {d['knee'] * k:.1f} {unit}"
+                d["grid"] * k,
+                ramp_curve(d["grid"], d) * kv,
+                "k--",
+                lw=1,
+                label=f"ramp, knee {d['knee'] * k:.1f} {unit}",
             )
         ax.legend(loc="best", fontsize=8)
         ax.set_xlabel(f"{d['variable']} [{unit}]")
