@@ -1,6 +1,6 @@
 """Calibrate the diagnosis' acceptance thresholds on effect-free synthetic logs.
 
-    python experiments/calibrate_diagnose.py [--logs 12] [-o PATH]
+    python experiments/calibrate_diagnose.py [--logs 12] [--seed0 5000] [--catalogue-only] [-o PATH]
 
 Random rigs (experiments/scenarios.py) with nothing missing from the baseline;
 for each: the best candidate's validation-loss improvement, the strongest
@@ -8,6 +8,8 @@ residual pattern left after the catalogue stage, and the improvement of the
 learned correction (forced to run). Noise alone produced these; the thresholds
 in identification/_diagnose.py sit above them (printed as suggestions). Seeds
 5000.. are used here only; the blind benchmark draws its own at run time.
+`--catalogue-only` skips the forced correction (about a tenth of the time per
+log), for many logs' worth of the candidates' spurious gains.
 """
 
 from __future__ import annotations
@@ -34,19 +36,21 @@ from tsa_jax.synth import generate  # noqa: E402
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--logs", type=int, default=12)
+    p.add_argument("--seed0", type=int, default=5000, help="first log's seed (log k: seed0 + k)")
+    p.add_argument("--catalogue-only", action="store_true", help="do not force the learned correction")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "calibrate_diagnose.json")
     args = p.parse_args(argv)
     rows = []
     t0 = time.perf_counter()
     for k in range(args.logs):
-        rng = np.random.default_rng(5000 + k)
-        rig, values = scenarios.random_rig(rng)
-        log, _ = generate(scenarios.config(rig, values, seed=5000 + k))
-        rep = diagnose_log(log, f"control-{k}", progress=False, force_correction=True)
+        seed = args.seed0 + k
+        rig, values = scenarios.random_rig(np.random.default_rng(seed))
+        log, _ = generate(scenarios.config(rig, values, seed=seed))
+        rep = diagnose_log(log, f"control-{k}", progress=False, force_correction=not args.catalogue_only)
         st = rep["statistics"]
         rows.append(
             {
-                "seed": 5000 + k,
+                "seed": seed,
                 "best_gain": st["best_gain"],
                 "best": max(rep["findings"], key=lambda f: f["improvement"])["effect"],
                 "structure_z_baseline": st["structure_z_baseline"],
@@ -79,7 +83,10 @@ def main(argv=None):
         "max_correction_gain": float(c.max()) if c.size else None,
         "suggested_thresholds": suggest,
         "wall_s": time.perf_counter() - t0,
-        "note": "effect-free synthetic logs (tsa_jax.synth), random rigs, seeds 5000..",
+        "best_gain_quantiles": {q: float(np.quantile(g, float(q))) for q in ("0.5", "0.9")},
+        "catalogue_only": args.catalogue_only,
+        "seeds": [args.seed0, args.seed0 + args.logs - 1],
+        "note": "effect-free synthetic logs (tsa_jax.synth), random rigs",
     }
     print(json.dumps({k: v for k, v in out.items() if k != "logs"}, indent=2))
     args.output.parent.mkdir(parents=True, exist_ok=True)

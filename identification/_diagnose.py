@@ -53,15 +53,22 @@ from ._tsa import TSAFitModel, stiffness_warning
 SCHEMA = "tsa-diagnosis/1"
 EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
 # Acceptance thresholds, calibrated on effect-free synthetic logs by
-# experiments/calibrate_diagnose.py (12 random rigs, 60 s, rerun with the fit
-# guards; its JSON in experiments/results/): there the best candidate improved
-# the validation loss by at most 0.046 %, the learned correction (forced) by at
-# most 0.063 %, and the strongest residual pattern left had |z| = 2.8. A catalogue effect must improve
-# the validation loss (relative) by ACCEPT_REL, the learned correction (many more
-# parameters) by CORRECTION_REL; the correction is tried when a pattern with
+# experiments/calibrate_diagnose.py (its JSONs in experiments/results/): on 12
+# random rigs (60 s, the correction forced) the best candidate improved the
+# validation loss by at most 0.046 %, the learned correction by at most 0.063 %,
+# and the strongest residual pattern left had |z| = 2.8; on 40 more
+# (--catalogue-only, seeds 6000..6039) the best candidate by at most 0.092 %
+# (90th percentile 0.043 %). The first catalogue effect must improve the
+# validation loss (relative) by ACCEPT_REL, five times the largest of those 52;
+# a second effect, and an effect kept beside the learned correction, by
+# SECOND_REL (each model there is already a fit of a mismatch, whose leftovers
+# a wrong effect can absorb, and no calibration covers that); the correction
+# (many more parameters) by CORRECTION_REL, tried when a pattern with
 # |z| > STRUCTURE_Z remains. Each sits well above what noise gave, for margin
-# over the rigs the calibration did not draw.
-ACCEPT_REL = 0.01
+# over the rigs the calibration did not draw. (ACCEPT_REL was 1 % through
+# blind run 8, which missed 0.052 N of asymmetric friction at a gain of 0.96 %.)
+ACCEPT_REL = 0.005
+SECOND_REL = 0.01
 CORRECTION_REL = 0.05
 STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
@@ -282,10 +289,10 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         ref = _stage(accepted, train, val, masks2[-1], zs2[-1], first.y[1])
         g2 = {e: _gain(ref.val, pairs[e].val) for e in others}
         e2 = max(others, key=lambda e: g2[e])
-        if g2[e2] > ACCEPT_REL and _moved(pairs[e2].values, e2):
+        if g2[e2] > SECOND_REL and _moved(pairs[e2].values, e2):
             st2 = _refit(models, datas, free, pairs[e2], (accepted[0], e2), train, val, opts, n_train)
             g2[e2] = _gain(first.val, st2.val)
-            if g2[e2] > ACCEPT_REL:
+            if g2[e2] > SECOND_REL:
                 findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
                 # Listed by how much of the validation loss each removed: the
                 # screening ranks effects one at a time, and the one chosen
@@ -349,7 +356,12 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         "strongest_final_pattern": left_patterns[0].where + f" ({left_patterns[0].channel})" if left_patterns else None,
         "best_gain": max(gains.values()),
         "correction_gain": correction["gain"] if correction is not None else None,
-        "thresholds": {"accept": ACCEPT_REL, "correction": CORRECTION_REL, "structure_z": STRUCTURE_Z},
+        "thresholds": {
+            "accept": ACCEPT_REL,
+            "second": SECOND_REL,
+            "correction": CORRECTION_REL,
+            "structure_z": STRUCTURE_Z,
+        },
     }
     if plots:
         from ._plots_diagnose import plot_correction, plot_diagnosis
@@ -389,7 +401,7 @@ REPRESENTS = {
 
 def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sigma, say):
     """Backward elimination once the learned correction is in: a catalogue effect
-    that adds less than ACCEPT_REL to the validation loss on top of it is
+    that adds less than SECOND_REL to the validation loss on top of it is
     withdrawn (its finding says so), and the correction refitted without it;
     effects the correction's group could represent (REPRESENTS) are not tested.
     Without this, the catalogue stage's take on part of an unlisted mechanism
@@ -415,7 +427,7 @@ def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sig
                 f["gain_over_correction"] = adds[f["effect"]]
         e = min(adds, key=adds.get)
         say(f"{e} adds {100 * adds[e]:+.2f} % on top of the learned correction")
-        if adds[e] > ACCEPT_REL:
+        if adds[e] > SECOND_REL:
             break
         old, corr = corr, dict(trials[e], accepted=True)
         accepted = corr["effects"]
