@@ -5,7 +5,11 @@ force balance and the shaft's torque balance.
     F_corr(x, v)       = sum_k phi_k(x)     (a_k + b_k tanh(v / v_eps))       [N]
     tau_corr(theta, w) = sum_k psi_k(theta) (c_k + d_k tanh(omega / w_eps))   [N m]
 
-phi_k, psi_k are Gaussian bumps over the range the log visits. a, c are
+phi_k, psi_k are Gaussian bumps over the range the training span visits,
+continued linearly beyond the outer centres (`_bumps`: as a natural spline
+extrapolates; bumps alone would fall to zero there, and a validation span that
+goes higher than the training one then lost a cable's pull where it is
+largest, in blind run 8). a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
 enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
@@ -47,11 +51,22 @@ class FeatureLibrary:
         xc, xw = w[:K], w[K]
         tc, tw = w[K + 1 : 2 * K + 1], w[2 * K + 1]
         a, b, c, d = (w[2 * K + 2 + j * K : 2 * K + 2 + (j + 1) * K] for j in range(4))
-        phi = jnp.exp(-0.5 * ((x[..., None] - xc) / xw) ** 2)
-        psi = jnp.exp(-0.5 * ((theta[..., None] - tc) / tw) ** 2)
+        phi, psi = _bumps(x, xc, xw), _bumps(theta, tc, tw)
         force = jnp.sum(phi * (a + b * jnp.tanh(v / V_EPS)[..., None]), axis=-1)
         torque = jnp.sum(psi * (c + d * jnp.tanh(omega / OMEGA_EPS)[..., None]), axis=-1)
         return force, torque
+
+
+def _bumps(s, centres, width):
+    """Gaussian bumps exp(-(s - c_k)^2 / 2 w^2), shape (..., K), continued by
+    their tangent beyond the outer centres: phi_k(s_e) + phi_k'(s_e) (s - s_e),
+    s_e = s clipped to [c_0, c_K-1], so any weighted sum is affine out there
+    with the slope it has at the edge (continuous, and so is its slope)."""
+    s = jnp.asarray(s)
+    edge = jnp.clip(s, centres[0], centres[-1])[..., None]
+    u = (edge - centres) / width
+    phi = jnp.exp(-0.5 * u**2)
+    return phi * (1.0 - u * (s[..., None] - edge) / width)
 
 
 def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dict]:
@@ -102,7 +117,7 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
         grid = xs if g.startswith("load") else ts
         centres = w[:K] if g.startswith("load") else w[K + 1 : 2 * K + 1]
         width = w[K] if g.startswith("load") else w[2 * K + 1]
-        profile = (np.exp(-0.5 * ((grid[:, None] - centres) / width) ** 2) * wk).sum(axis=1)
+        profile = (np.asarray(_bumps(jnp.asarray(grid), jnp.asarray(centres), width)) * wk).sum(axis=1)
         # A constant part is what the baseline's own terms (f_c, the spring's
         # preload) trade against: where it acts is read off the profile less its
         # median, as the contiguous stretch around its extreme above half of it.
