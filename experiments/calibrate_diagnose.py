@@ -72,7 +72,8 @@ def main(argv=None):
     z = np.array([r["structure_z_final"] for r in rows])
     c = np.array([r["correction_gain"] for r in rows if r["correction_gain"] is not None])
     suggest = {
-        "accept": float(max(1.5 * g.max(), 0.01)),
+        # five times the largest gain noise gave (identification/_diagnose.py)
+        "accept": float(5 * g.max()),
         "structure_z": float(1.25 * z.max()),
         "correction": float(max(1.5 * c.max(), 0.05)) if c.size else None,
     }
