@@ -56,7 +56,8 @@ def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
 def test_features_continue_linearly_beyond_the_outer_centres():
     """Inside [c_0, c_K-1] the load force is the plain sum of Gaussian bumps;
     beyond, the tangent at the edge (a NumPy reference for both)."""
-    lib, K = FeatureLibrary(), FeatureLibrary().n_centres
+    lib = FeatureLibrary()
+    K = lib.n_centres
     rng = np.random.default_rng(3)
     xc, xw = np.linspace(0.004, 0.02, K), 0.016 / (K - 1)
     a, b = rng.normal(size=K), rng.normal(size=K)
