@@ -315,6 +315,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         ahead.wait("correction")
         correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, say)
         if correction is not None and correction["gain"] > CORRECTION_REL:
+            final = _against_refit(correction, final, accepted, train, val, findings, opts, say)
+            stages[accepted] = final
+        if correction is not None and correction["gain"] > CORRECTION_REL:
             correction["accepted"] = True
             final_corr = correction
         else:
@@ -324,9 +327,12 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["correction_s"] = time.perf_counter() - t4
     if final_corr and accepted:
         t5 = time.perf_counter()
-        accepted, final_corr = _withdraw(
+        kept, final_corr = _withdraw(
             log, accepted, stages, final_corr, findings, free, opts, n_train, n, base.sigma, say
         )
+        if kept != accepted:  # restate the correction's gain over what it now sits on, refitted alike
+            accepted = kept
+            stages[accepted] = _against_refit(final_corr, stages[accepted], accepted, train, val, findings, opts, say)
         correction, final = final_corr, stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5
 
@@ -441,6 +447,55 @@ def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sig
     return accepted, corr
 
 
+def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say) -> Stage:
+    """Judge the correction against the catalogue model refitted the way the
+    correction was (its problem with the weights held at zero, window states
+    free, CORRECTION_STEPS steps from the catalogue solution), so that a better
+    optimum of the same model is not taken for a mechanism: on one log of blind
+    run 9 (a true 9.8 mN m of motor friction fitted at 7.2 mN m), that refit
+    alone gained 44 % of the 54 % the correction claimed. Where it predicts
+    better and keeps every accepted effect physical (`_moved`), it becomes the
+    catalogue model (the findings' parameters follow) and is returned; the
+    correction's gains are restated over it. Without effects, the baseline
+    stays the report's baseline and only the reference changes."""
+    refit = _refit_without_weights(corr, final, tuple(accepted), train, val, opts, say)
+    physical = all(_moved(refit.values, e) for e in accepted)
+    adopted = physical and refit.val["val_loss"] < final.val["val_loss"]
+    corr["reference"] = {
+        "val_loss": refit.val["val_loss"],
+        "improvement": _gain(final.val, refit.val),
+        "physical": physical,
+        "adopted": adopted,
+    }
+    if not adopted:
+        return final
+    scale = final.val["val_loss"] / refit.val["val_loss"]
+    corr["group_gains"] = {g: 1 - (1 - v) * scale for g, v in corr["group_gains"].items()}
+    corr["gain"] = _gain(refit.val, corr["val"])
+    if not accepted:
+        return final
+    for f in findings:
+        if f["accepted"]:
+            f["params_first_fit"] = f["params"]
+            f["params"] = effect_to_public(f["effect"], refit.values)
+    return refit
+
+
+def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -> Stage:
+    """The model with `effects`, no correction, refitted on the correction's
+    problem from the catalogue solution: window states free, CORRECTION_STEPS steps."""
+    z = jnp.asarray(corr["z0"])
+    mask = np.concatenate([_mask(train.free, effects), np.zeros(len(corr["mask"]) - len(train.free))])
+    p = eqx.tree_at(lambda q: q.mask, corr["train"], jnp.asarray(mask))
+    progress = Progress("catalogue refit", CORRECTION_STEPS, opts.progress)
+    y, ssq, steps, _ = _minimise(p, (z, final.y[1]), dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
+    progress.close(f"the catalogue model refitted like the correction: sum of squares {ssq:.6g} after {steps} steps")
+    vals = {k: float(v) for k, v in values_of(p, y[0]).items()}
+    refit = _stage(effects, train, val, _mask(train.free, effects), initial_point(train, vals)[0], y[1])
+    say(f"{'+'.join(effects) or 'baseline'} refitted the same way: {100 * _gain(final.val, refit.val):+.1f} %")
+    return refit
+
+
 def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
     p = eqx.tree_at(lambda q: q.mask, train, jnp.asarray(mask))
     vals = {k: float(v) for k, v in values_of(p, z).items()}
@@ -448,18 +503,18 @@ def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
 
 
 def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train) -> Stage:
+    """`stage` refitted in full, twice: warm from its solution (window states
+    included) and afresh from its values (new window states, warm-up first); the
+    lower training loss wins. Warm alone got stuck where the screening's held
+    window states had absorbed part of the effect: in blind run 9 a 0.81 V dead
+    band came out at 0.25 V and 9.8 mN m of motor friction at 7.2 mN m, where
+    the fresh fit finds 0.807 V and 9.80 mN m."""
     mask = _mask(train.free, effects)
-    res = fit(
-        models,
-        datas,
-        free,
-        stage.values,
-        dataclasses.replace(opts, reweight=False),
-        [(0, n_train)],
-        label=f"refit {'+'.join(effects)}",
-        mask=mask,
-        y0=stage.y,
-    )
+    label = f"refit {'+'.join(effects)}"
+    kw = dict(options=dataclasses.replace(opts, reweight=False), spans=[(0, n_train)], mask=mask)
+    warm = fit(models, datas, free, stage.values, label=label, y0=stage.y, **kw)
+    fresh = fit(models, datas, free, stage.values, label=f"{label} afresh", **kw)
+    res = min((warm, fresh), key=lambda r: r.loss if np.isfinite(r.loss) else math.inf)
     return _stage(effects, train, val, mask, res.solution[0], res.solution[1])
 
 
@@ -663,6 +718,7 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         "group_gains": dict(zip(groups, gains, strict=True)),
         "effects": tuple(accepted),
         "starts": (cp.starts_t, cp.starts_v),
+        "z0": cp.z0,
     }
 
 
@@ -791,6 +847,7 @@ def _report(
             "val_loss": correction["val"]["val_loss"],
             "val_nrmse": correction["val"]["val_nrmse"],
             "group_improvements": correction["group_gains"],
+            **({"reference": correction["reference"]} if "reference" in correction else {}),
             "description": words,
             **detail,
         }

@@ -52,7 +52,7 @@ def test_each_catalogue_effect_is_named(effect):
     first = next(f for f in report["findings"] if f["accepted"])
     assert first["effect"] == effect and first["improvement"] > 0.02
     for k, v in CASES[effect].items():  # the size found is the size put in
-        rel = SIZE_REL.get(effect, 0.35)
+        rel = SIZE_REL.get(effect, 0.1)
         assert first["params"][k] == pytest.approx(v, rel=rel, abs=0.02 * abs(v) + 1e-9), (k, first["params"])
     assert report["final"]["val_loss"] < report["baseline"]["val_loss"]
     if effect != "nonlinear_stiffness":  # there no single region stands out of the noise
@@ -82,6 +82,18 @@ def test_off_catalogue_mismatch_is_located_and_corrected():
     assert lo < 0.012 and hi > 0.006  # where it acts overlaps the sticky stretch
     assert "guide" in " ".join(corr["mechanism"])
     assert report["final"]["val_loss"] < 0.7 * report["baseline"]["val_loss"]
+    _check_reference(report)
+
+
+def _check_reference(report):
+    """The correction is judged against the catalogue model refitted the way it
+    was: its improvement is over that refit where the refit did better."""
+    corr, ref = report["correction"], report["correction"]["reference"]
+    if not report["final"]["effects"]:  # the catalogue model under the correction is the baseline
+        assert ref["improvement"] == pytest.approx(1 - ref["val_loss"] / report["baseline"]["val_loss"], rel=1e-9)
+        before = ref["val_loss"] if ref["adopted"] else report["baseline"]["val_loss"]
+        assert corr["improvement"] == pytest.approx(1 - corr["val_loss"] / before, rel=1e-9)
+    assert ref["adopted"] == (ref["physical"] and ref["improvement"] > 0)
 
 
 def test_cable_is_located_and_its_pull_recovered():
@@ -103,6 +115,7 @@ def test_cable_is_located_and_its_pull_recovered():
     assert ramp["slope"] == pytest.approx(-250.0, rel=0.15), ramp
     assert static["region"]["x"][0] == ramp["knee"]
     assert "pulling the load down" in corr["description"] and "cable" in " ".join(corr["mechanism"])
+    _check_reference(report)
     # its size: the pull at the top of the training span's 1-99 % range of x
     log = _LOGS["cable"]
     top = np.quantile(log.x[: int(round(0.7 * len(log)))], 0.99)
