@@ -72,6 +72,10 @@ SECOND_REL = 0.01
 CORRECTION_REL = 0.05
 STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
+# ... if their screening gain (window states held) passes REFIT_REL: screening
+# understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
+# 0.8 % refitted), and on the 52 effect-free logs it never passed 0.1 %.
+REFIT_REL = ACCEPT_REL / 2
 CORRECTION_STEPS = 40  # Levenberg-Marquardt steps of the chosen correction's full refit
 REPORT_Z = 5.0
 # A channel predicted with an RMS error above half its spread: the baseline
@@ -265,7 +269,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     # The screening fits held the window nuisances: refit the leading candidates
     # in full (the baseline's compiled solver) and judge them on that.
     ranked = sorted(effects, key=lambda e: -gains[e])
-    leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > ACCEPT_REL and _moved(singles[(e,)].values, e)]
+    leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > REFIT_REL and _moved(singles[(e,)].values, e)]
     for e in leaders:
         singles[(e,)] = _refit(models, datas, free, singles[(e,)], (e,), train, val, opts, n_train)
         gains[e] = _gain(stages[()].val, singles[(e,)].val)
