@@ -507,18 +507,25 @@ def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
 
 
 def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train) -> Stage:
-    """`stage` refitted in full, twice: warm from its solution (window states
-    included) and afresh from its values (new window states, warm-up first); the
-    lower training loss wins. Warm alone got stuck where the screening's held
-    window states had absorbed part of the effect: in blind run 9 a 0.81 V dead
-    band came out at 0.25 V and 9.8 mN m of motor friction at 7.2 mN m, where
-    the fresh fit finds 0.807 V and 9.80 mN m."""
+    """`stage` refitted in full afresh: from its values, with new window states
+    (warm-up first). Warm-started from its solution instead, the fit got stuck
+    where the screening's held window states had absorbed part of the effect:
+    in blind run 9 a 0.81 V dead band came out at 0.25 V and 9.8 mN m of motor
+    friction at 7.2 mN m, where the fresh fit finds 0.807 V and 9.80 mN m; on
+    the dead-band test log the warm fit ended at a training loss of 7.5e3
+    against the fresh one's 0.75. Where warm did better (strand friction,
+    current offset on the test logs), it was by under 0.03 %."""
     mask = _mask(train.free, effects)
-    label = f"refit {'+'.join(effects)}"
-    kw = dict(options=dataclasses.replace(opts, reweight=False), spans=[(0, n_train)], mask=mask)
-    warm = fit(models, datas, free, stage.values, label=label, y0=stage.y, **kw)
-    fresh = fit(models, datas, free, stage.values, label=f"{label} afresh", **kw)
-    res = min((warm, fresh), key=lambda r: r.loss if np.isfinite(r.loss) else math.inf)
+    res = fit(
+        models,
+        datas,
+        free,
+        stage.values,
+        dataclasses.replace(opts, reweight=False),
+        [(0, n_train)],
+        label=f"refit {'+'.join(effects)}",
+        mask=mask,
+    )
     return _stage(effects, train, val, mask, res.solution[0], res.solution[1])
 
 
