@@ -513,8 +513,8 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
     in blind run 9 a 0.81 V dead band came out at 0.25 V and 9.8 mN m of motor
     friction at 7.2 mN m, where the fresh fit finds 0.807 V and 9.80 mN m; on
     the dead-band test log the warm fit ended at a training loss of 7.5e3
-    against the fresh one's 0.75. Where warm did better (strand friction,
-    current offset on the test logs), it was by under 0.03 %."""
+    against the fresh one's 0.75. Where warm did better (strand friction's
+    test log), it was by 0.03 %."""
     mask = _mask(train.free, effects)
     res = fit(
         models,
