@@ -33,7 +33,12 @@ missing = [
     )
     if not ok
 ]
-pytestmark = pytest.mark.skipif(bool(missing), reason=f"AVR toolchain absent: no {', '.join(missing)}")
+# Real-time loops: in the diagnosis tests' xdist group, so that they run after
+# them on that worker, never beside them (under that load they missed deadlines).
+pytestmark = [
+    pytest.mark.skipif(bool(missing), reason=f"AVR toolchain absent: no {', '.join(missing)}"),
+    pytest.mark.xdist_group("diagnose"),
+]
 
 
 @pytest.fixture(scope="module")
