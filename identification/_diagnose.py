@@ -310,7 +310,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     final = stages[accepted]
 
     # 4. off-catalogue: structure left in the final model's residuals?
-    correction = None
+    correction = final_corr = None
     t4 = time.perf_counter()
     _, left_series, left_patterns = loc(final.y, accepted)
     strongest = max((abs(p.z) for p in left_patterns), default=0.0)
@@ -318,16 +318,14 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         say(f"structured residual remains (z = {strongest:.1f}): fitting a learned correction")
         ahead.wait("correction")
         correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, say)
-        if correction is not None and correction["gain"] > CORRECTION_REL:
+        if correction["gain"] > CORRECTION_REL:
+            # restated over the catalogue model refitted the same way, and
+            # accepted only if it still clears the margin there
             final = _against_refit(correction, final, accepted, train, val, findings, opts, say)
             stages[accepted] = final
-        if correction is not None and correction["gain"] > CORRECTION_REL:
-            correction["accepted"] = True
-            final_corr = correction
-        else:
-            final_corr = None
-    else:
-        final_corr = None
+            if correction["gain"] > CORRECTION_REL:
+                correction["accepted"] = True
+                final_corr = correction
     timing["correction_s"] = time.perf_counter() - t4
     if final_corr and accepted:
         t5 = time.perf_counter()
@@ -488,16 +486,24 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
 def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -> Stage:
     """The model with `effects`, no correction, refitted on the correction's
     problem from the catalogue solution: window states free, CORRECTION_STEPS steps."""
-    z = jnp.asarray(corr["z0"])
     mask = np.concatenate([_mask(train.free, effects), np.zeros(len(corr["mask"]) - len(train.free))])
-    p = eqx.tree_at(lambda q: q.mask, corr["train"], jnp.asarray(mask))
-    progress = Progress("catalogue refit", CORRECTION_STEPS, opts.progress)
-    y, ssq, steps, _ = _minimise(p, (z, final.y[1]), dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
-    progress.close(f"the catalogue model refitted like the correction: sum of squares {ssq:.6g} after {steps} steps")
+    p, y = _full_refit(
+        corr["train"], mask, (jnp.asarray(corr["z0"]), final.y[1]), opts, "catalogue refit", "the catalogue model"
+    )
     vals = {k: float(v) for k, v in values_of(p, y[0]).items()}
     refit = _stage(effects, train, val, _mask(train.free, effects), initial_point(train, vals)[0], y[1])
     say(f"{'+'.join(effects) or 'baseline'} refitted the same way: {100 * _gain(final.val, refit.val):+.1f} %")
     return refit
+
+
+def _full_refit(problem: Problem, mask, y0, opts, label: str, what: str):
+    """CORRECTION_STEPS Levenberg-Marquardt steps of `problem` under `mask` from
+    `y0`, window states free: the problem (masked) and its solution `(z, nu)`."""
+    p = eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask))
+    progress = Progress(label, CORRECTION_STEPS, opts.progress)
+    y, ssq, steps, _ = _minimise(p, y0, dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
+    progress.close(f"{what} refitted with window states free: sum of squares {ssq:.6g} after {steps} steps")
+    return p, y
 
 
 def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
@@ -699,10 +705,7 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # So the group that fits the training span best (the groups have the same
     # number of weights) is refitted in full, window states free too.
     k = int(np.argmin(ssqs))
-    pk = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[k]))
-    progress = Progress("correction refit", CORRECTION_STEPS, opts.progress)
-    y, ssq, steps, _ = _minimise(pk, (zs[k], nu0), dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
-    progress.close(f"correction refit ({groups[k]}): sum of squares {ssq:.6g} after {steps} steps")
+    _, y = _full_refit(cp.train, masks[k], (zs[k], nu0), opts, "correction refit", f"the correction ({groups[k]})")
     full = _validation(cp.val, y[0], masks[k])
     gain_full = _gain(final.val, full)
     refitted = gain_full > gains[k]

@@ -152,14 +152,63 @@ def residuals(y, problem: Problem):
     return jnp.concatenate([r, problem.prior * problem.mask * z, barrier])
 
 
+def _columns(y, problem: Problem):
+    """Residuals and their derivative columns, by one vmapped forward pass: one
+    column per global parameter, and one per nuisance coordinate n taken in every
+    window at once. Window w's nuisances move only window w's rows, so that
+    column's rows of window w are d r_w / d nu[w, n]: F + N tangents instead of
+    F + W N (a 2 s window over 42 s: 21 windows, 4 nuisances each)."""
+    z, nu = y
+    F = z.shape[0]
+    if nu is None:
+        tz, tnu = jnp.eye(F, dtype=z.dtype), None
+    else:
+        W, N = nu.shape
+        tz = jnp.concatenate([jnp.eye(F, dtype=z.dtype), jnp.zeros((N, F), z.dtype)])
+        every = jnp.broadcast_to(jnp.eye(N, dtype=nu.dtype)[:, None, :], (N, W, N))
+        tnu = jnp.concatenate([jnp.zeros((F, W, N), nu.dtype), every])
+
+    def column(dz, dnu):
+        return jax.jvp(lambda yy: residuals(yy, problem), (y,), ((dz, dnu),))
+
+    r, cols = jax.vmap(column, out_axes=(None, 0))(tz, tnu)
+    return r, cols[:F].T, cols[F:]
+
+
+@eqx.filter_custom_jvp
+def structured_residuals(y, problem: Problem):
+    """`residuals`, whose derivative in `y` is assembled from `_columns`: a
+    Jacobian-vector product is then two matrix products, so the optimiser's
+    Jacobian (materialised column by column at every trial step) costs one
+    forward pass per linearisation point."""
+    return residuals(y, problem)
+
+
+@structured_residuals.def_jvp
+def _structured_jvp(primals, tangents):
+    y, problem = primals
+    ty, tproblem = tangents
+    if jax.tree_util.tree_leaves(tproblem):  # symbolic zeros arrive as None leaves
+        raise NotImplementedError("structured_residuals is differentiable in y only, not in the problem's data")
+    r, Jz, Jnu = _columns(y, problem)
+    dz, dnu = (None, None) if ty is None else ty
+    out = jnp.zeros_like(r) if dz is None else Jz @ dz
+    if dnu is not None:
+        W, N = dnu.shape
+        n_data = problem.weight.size
+        blocks = Jnu[:, :n_data].reshape(N, W, -1)  # (N, W, L C): window w's rows of each column
+        out = out.at[:n_data].add(jnp.einsum("nwk,wn->wk", blocks, dnu).ravel())
+    return r, out
+
+
 @eqx.filter_jit
 def jacobian(y, problem: Problem):
     """d residuals / d (z, nu) at `y`, forward mode (few columns, many rows)."""
-    return jax.jacfwd(residuals)(y, problem)
+    return jax.jacfwd(structured_residuals)(y, problem)
 
 
 def _with_aux(y, problem: Problem):
-    return residuals(y, problem), None
+    return structured_residuals(y, problem), None
 
 
 def _lm(rtol: float, atol: float):

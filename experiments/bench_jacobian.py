@@ -1,0 +1,123 @@
+"""Jacobian benchmark: the optimiser's dense Jacobian against the structured one.
+
+    python experiments/bench_jacobian.py [--log CSV] [--steps N] [-o PATH]
+
+The problem is the diagnosis's baseline fit of the bundled example (60 s at 100
+Hz; the first 70 % cut into 2 s windows, each with 4 free initial-state
+nuisances; the baseline's parameters free and the catalogue's held by the
+mask), at its start values. Each Levenberg-Marquardt trial materialises the
+Jacobian column by column; with `residuals` that is one pass through the
+linearised simulation per column (F + W N), with `structured_residuals` the
+columns come from one forward pass of F + N tangents per linearisation point
+and every trial is a matrix product (`identification/_fit.py::_columns`).
+Both run in this one process, after compilation, best of `--repeats`; the two
+solvers' paths are compared as well (same steps, same sums of squares).
+Synthetic rig, not a real one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+root = Path(__file__).resolve().parent.parent
+p.add_argument("--log", type=Path, default=root / "examples" / "example.csv")
+p.add_argument("--steps", type=int, default=10, help="Levenberg-Marquardt steps timed per solver")
+p.add_argument("--repeats", type=int, default=3)
+p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "bench_jacobian.json")
+args = p.parse_args()
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import optimistix as optx  # noqa: E402
+
+from identification._diagnose import EFFECT_PARAMS, _mask, _problems  # noqa: E402
+from identification._fit import DEFAULT_OPTIONS, initial_point, residuals, structured_residuals  # noqa: E402
+from identification._fitlogs import BASELINE_FREE, models_for, start_values  # noqa: E402
+from tsa_jax._effects import EFFECTS  # noqa: E402
+from tsa_jax.logs import read_log  # noqa: E402
+
+
+def best_of(f, *a):
+    out = jax.block_until_ready(f(*a))  # compiles
+    times = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        out = jax.block_until_ready(f(*a))
+        times.append(time.perf_counter() - t)
+    return min(times), out
+
+
+log = read_log(args.log)
+models, datas = models_for([log], tuple(EFFECTS))
+values = start_values([log])
+held = models[0].unresolved(values, log.dt)
+free = tuple(n for n in BASELINE_FREE if n not in held) + EFFECT_PARAMS
+n, n_train = len(log), int(round(0.7 * len(log)))
+sigma = np.stack([d.sigma for d in datas])
+train, _, _, _ = _problems(models, datas, free, values, DEFAULT_OPTIONS, n_train, n, _mask(free), sigma)
+y0 = initial_point(train, values)
+W, N = y0[1].shape
+F = len(free)
+
+dense_jac = eqx.filter_jit(lambda y, q: jax.jacfwd(residuals)(y, q))
+struct_jac = eqx.filter_jit(lambda y, q: jax.jacfwd(structured_residuals)(y, q))
+t_dense_jac, Jd = best_of(dense_jac, y0, train)
+t_struct_jac, Js = best_of(struct_jac, y0, train)
+jac_diff = max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(a))) for a, b in zip(Jd, Js, strict=True))
+
+
+def solver(fn):
+    lm = optx.LevenbergMarquardt(rtol=DEFAULT_OPTIONS.rtol, atol=DEFAULT_OPTIONS.atol)
+
+    @eqx.filter_jit
+    def run(y, q):
+        sol = optx.least_squares(fn, lm, y, args=q, max_steps=args.steps, throw=False)
+        r = residuals(sol.value, q)
+        return sol.value, jnp.sum(r * r), sol.stats["num_steps"]
+
+    return run
+
+
+t_dense_lm, (yd, ssq_d, steps_d) = best_of(solver(lambda y, q: residuals(y, q)), y0, train)
+t_struct_lm, (ys, ssq_s, steps_s) = best_of(solver(lambda y, q: structured_residuals(y, q)), y0, train)
+ssq0 = float(jnp.sum(residuals(y0, train) ** 2))
+
+out = {
+    "log": str(args.log.name),
+    "windows": W,
+    "nuisances_per_window": N,
+    "global_params": F,
+    "columns_dense_pass": F + W * N,
+    "tangents_structured_pass": F + N,
+    "jacobian_dense_s": t_dense_jac,
+    "jacobian_structured_s": t_struct_jac,
+    "jacobian_speedup": t_dense_jac / t_struct_jac,
+    "jacobian_max_rel_diff": jac_diff,
+    "lm_steps": args.steps,
+    "lm_dense_s": t_dense_lm,
+    "lm_structured_s": t_struct_lm,
+    "lm_speedup": t_dense_lm / t_struct_lm,
+    "ssq_start": ssq0,
+    "ssq_dense": float(ssq_d),
+    "ssq_structured": float(ssq_s),
+    "steps_dense": int(steps_d),
+    "steps_structured": int(steps_s),
+    "cpu_cores": os.cpu_count(),
+    "machine": platform.machine(),
+    "devices": [str(d) for d in jax.devices()],
+}
+for k, v in out.items():
+    print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
+args.output.parent.mkdir(parents=True, exist_ok=True)
+args.output.write_text(json.dumps(out, indent=2) + "\n")
+print(f"wrote {args.output}")
