@@ -5,11 +5,12 @@ force balance and the shaft's torque balance.
     F_corr(x, v)       = sum_k phi_k(x)     (a_k + b_k tanh(v / v_eps))       [N]
     tau_corr(theta, w) = sum_k psi_k(theta) (c_k + d_k tanh(omega / w_eps))   [N m]
 
-phi_k, psi_k are Gaussian bumps over the range the training span visits,
-continued linearly beyond the outer centres (`_bumps`: as a natural spline
-extrapolates; bumps alone would fall to zero there, and a validation span that
-goes higher than the training one then lost a cable's pull where it is
-largest, in blind run 8). a, c are
+phi_k, psi_k are Gaussian bumps over the range the training span visits;
+beyond the outer centres the forces (a, c) continue linearly (`_bumps`: as a
+natural spline extrapolates; bumps alone would fall to zero there, and a
+validation span that goes higher than the training one then lost a cable's
+pull where it is largest, in blind run 8) and the friction (b, d) keeps its
+edge value (continued linearly, it grew without bound: blind run 10). a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
 enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
@@ -51,21 +52,30 @@ class FeatureLibrary:
         xc, xw = w[:K], w[K]
         tc, tw = w[K + 1 : 2 * K + 1], w[2 * K + 1]
         a, b, c, d = (w[2 * K + 2 + j * K : 2 * K + 2 + (j + 1) * K] for j in range(4))
+        # Forces continue by their tangent beyond the outer centres, friction
+        # by its edge value: continued by its tangent, a sticky stretch near
+        # the top of the training range became a friction growing without
+        # bound above it (in blind run 10, 13 times the baseline's validation
+        # loss on a log whose validation span rose 10 mm higher).
         phi, psi = _bumps(x, xc, xw), _bumps(theta, tc, tw)
-        force = jnp.sum(phi * (a + b * jnp.tanh(v / V_EPS)[..., None]), axis=-1)
-        torque = jnp.sum(psi * (c + d * jnp.tanh(omega / OMEGA_EPS)[..., None]), axis=-1)
+        phi_held, psi_held = _bumps(x, xc, xw, held=True), _bumps(theta, tc, tw, held=True)
+        force = jnp.sum(phi * a + phi_held * b * jnp.tanh(v / V_EPS)[..., None], axis=-1)
+        torque = jnp.sum(psi * c + psi_held * d * jnp.tanh(omega / OMEGA_EPS)[..., None], axis=-1)
         return force, torque
 
 
-def _bumps(s, centres, width):
+def _bumps(s, centres, width, held=False):
     """Gaussian bumps exp(-(s - c_k)^2 / 2 w^2), shape (..., K), continued by
     their tangent beyond the outer centres: phi_k(s_e) + phi_k'(s_e) (s - s_e),
     s_e = s clipped to [c_0, c_K-1], so any weighted sum is affine out there
-    with the slope it has at the edge (continuous, and so is its slope)."""
+    with the slope it has at the edge (continuous, and so is its slope).
+    `held`: continued by the edge value phi_k(s_e) instead (bounded)."""
     s = jnp.asarray(s)
     edge = jnp.clip(s, centres[0], centres[-1])[..., None]
     u = (edge - centres) / width
     phi = jnp.exp(-0.5 * u**2)
+    if held:
+        return phi
     return phi * (1.0 - u * (s[..., None] - edge) / width)
 
 

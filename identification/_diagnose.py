@@ -487,7 +487,7 @@ def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -
     """The model with `effects`, no correction, refitted on the correction's
     problem from the catalogue solution: window states free, CORRECTION_STEPS steps."""
     mask = np.concatenate([_mask(train.free, effects), np.zeros(len(corr["mask"]) - len(train.free))])
-    p, y = _full_refit(
+    p, y, _ = _full_refit(
         corr["train"], mask, (jnp.asarray(corr["z0"]), final.y[1]), opts, "catalogue refit", "the catalogue model"
     )
     vals = {k: float(v) for k, v in values_of(p, y[0]).items()}
@@ -498,12 +498,13 @@ def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -
 
 def _full_refit(problem: Problem, mask, y0, opts, label: str, what: str):
     """CORRECTION_STEPS Levenberg-Marquardt steps of `problem` under `mask` from
-    `y0`, window states free: the problem (masked) and its solution `(z, nu)`."""
+    `y0`, window states free: the problem (masked), its solution `(z, nu)` and
+    the sum of squares there."""
     p = eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask))
     progress = Progress(label, CORRECTION_STEPS, opts.progress)
     y, ssq, steps, _ = _minimise(p, y0, dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
     progress.close(f"{what} refitted with window states free: sum of squares {ssq:.6g} after {steps} steps")
-    return p, y
+    return p, y, ssq
 
 
 def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
@@ -704,8 +705,17 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # another log it predicted the validation span worse than no correction).
     # So the group that fits the training span best (the groups have the same
     # number of weights) is refitted in full, window states free too.
+    # From the held fit's solution and from zero weights, the lower training
+    # sum of squares kept: on a cable of blind run 10 the held fit's shape (0.03
+    # N/mm above 13.9 mm, where 0.29 N/mm above 12.3 mm was true) trapped the
+    # refit at a 7 % gain, and from zero it found the cable (95 %).
     k = int(np.argmin(ssqs))
-    _, y = _full_refit(cp.train, masks[k], (zs[k], nu0), opts, "correction refit", f"the correction ({groups[k]})")
+    starts = {"": zs[k]} if start is not None else {"": zs[k], " from zero": cp.z0}
+    refits = [
+        _full_refit(cp.train, masks[k], (z, nu0), opts, f"correction refit{tag}", f"the correction ({groups[k]}{tag})")
+        for tag, z in starts.items()
+    ]
+    _, y, _ = min(refits, key=lambda r: r[2])
     full = _validation(cp.val, y[0], masks[k])
     gain_full = _gain(final.val, full)
     refitted = gain_full > gains[k]

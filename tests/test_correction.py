@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from identification._correction import FeatureLibrary, hinge
-from tsa_jax._effects import V_EPS
+from tsa_jax._effects import OMEGA_EPS, V_EPS
 
 X = np.linspace(0.002, 0.03, 200)
 
@@ -53,23 +53,23 @@ def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
     assert mpimg.imread(path).shape[:2] == (int(2.8 * 110), 8 * 110)
 
 
-def test_features_continue_linearly_beyond_the_outer_centres():
+def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_outer_centres():
     """Inside [c_0, c_K-1] the load force is the plain sum of Gaussian bumps;
-    beyond, the tangent at the edge (a NumPy reference for both)."""
+    beyond, the static part follows its tangent at the edge and the friction
+    part keeps its edge value (a NumPy reference for both)."""
     lib = FeatureLibrary()
     K = lib.n_centres
     rng = np.random.default_rng(3)
     xc, xw = np.linspace(0.004, 0.02, K), 0.016 / (K - 1)
     a, b = rng.normal(size=K), rng.normal(size=K)
     w = np.concatenate([xc, [xw], np.linspace(0.0, 100.0, K), [100.0 / (K - 1)], a, b, np.zeros(2 * K)])
+    bumps = lambda x: np.exp(-0.5 * ((x - xc) / xw) ** 2)  # noqa: E731
 
     def reference(x, v):
-        g = np.exp(-0.5 * ((x - xc) / xw) ** 2)
-        return float(g @ (a + b * np.tanh(v / V_EPS)))
+        return float(bumps(x) @ (a + b * np.tanh(v / V_EPS)))
 
-    def slope(e, v):  # d/dx of the bumps' sum at the edge e
-        g = np.exp(-0.5 * ((e - xc) / xw) ** 2) * -(e - xc) / xw**2
-        return float(g @ (a + b * np.tanh(v / V_EPS)))
+    def slope(e):  # d/dx of the static bumps' sum at the edge e
+        return float((bumps(e) * -(e - xc) / xw**2) @ a)
 
     def force(x, v):
         f, _ = lib(jnp.float64(50.0), jnp.float64(0.0), jnp.float64(x), jnp.float64(v), jnp.asarray(w))
@@ -80,9 +80,17 @@ def test_features_continue_linearly_beyond_the_outer_centres():
             assert force(x, v) == pytest.approx(reference(x, v), rel=1e-12, abs=1e-12)
         for e, out in ((0.02, (0.021, 0.03, 0.05)), (0.004, (0.003, 0.0, -0.01))):
             for x in out:
-                assert force(x, v) == pytest.approx(reference(e, v) + slope(e, v) * (x - e), rel=1e-10, abs=1e-12)
+                assert force(x, v) == pytest.approx(reference(e, v) + slope(e) * (x - e), rel=1e-10, abs=1e-12)
     # the slope is continuous at the edge, so gradients through x are too
     g_in = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, jnp.asarray(w))[0])(0.02 - 1e-9)
     g_out = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, jnp.asarray(w))[0])(0.02 + 1e-9)
     assert float(g_out) == pytest.approx(float(g_in), rel=1e-5)
-    assert float(g_out) == pytest.approx(slope(0.02, 0.0), rel=1e-5)
+    assert float(g_out) == pytest.approx(slope(0.02), rel=1e-5)
+    # the shaft's friction too: far above the twist range, its edge value
+    d = rng.normal(size=K)
+    w2 = np.concatenate([w[: 2 * K + 2], np.zeros(3 * K), d])
+    tc, tw = np.linspace(0.0, 100.0, K), 100.0 / (K - 1)
+    edge = float(np.exp(-0.5 * ((100.0 - tc) / tw) ** 2) @ d) * np.tanh(2.0 / OMEGA_EPS)
+    for theta in (100.0, 150.0, 400.0):
+        tau = lib(jnp.float64(theta), jnp.float64(2.0), jnp.float64(0.01), jnp.float64(0.0), jnp.asarray(w2))[1]
+        assert float(tau) == pytest.approx(edge, rel=1e-12)
