@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 
-from identification._diagnose import ACCEPT_REL, diagnose_log, validation_loss  # noqa: E402
+from identification._diagnose import ACCEPT_REL, CORRECTION_REL, diagnose_log, validation_loss  # noqa: E402
 from tsa_jax._effects import EFFECT_NAMES  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
@@ -86,7 +86,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "reduction": 1 - final / base,
         "noise_floor_val_loss": floor,
         "reduction_above_noise": 1 - (final - floor) / (base - floor) if base > floor else None,
-        **oracle(log, truth_doc, kind, base),
+        **oracle(log, truth_doc, kind, base, cfg),
         "mismatch": rep["mismatch"][:2],
         "wall_s": wall,
         "summary": rep["summary"],
@@ -102,17 +102,18 @@ def run_case(kind, rng, fraction=None, duration=60.0):
     return out
 
 
-def oracle(log, truth_doc, kind, base) -> dict:
-    """The validation loss of the true model (true values, true effect), predicted
-    as diagnose predicts: what a perfect diagnosis reaches. The effect is
-    detectable only where that beats the baseline by the acceptance margin;
-    below it no method can name it from this log. None off the catalogue."""
-    if kind not in EFFECT_NAMES and kind != "control":
-        return {"oracle_val_loss": None, "oracle_reduction": None, "detectable": None}
+def oracle(log, truth_doc, kind, base, cfg) -> dict:
+    """The validation loss of the true model (true values, true effect or
+    mechanism), predicted as diagnose predicts: what a perfect diagnosis
+    reaches. The effect is detectable only where that beats the baseline by
+    the acceptance margin (the learned correction's, off the catalogue); below
+    it no method can find it from this log."""
     effects = (kind,) if kind in EFFECT_NAMES else ()
-    loss = validation_loss(log, truth_doc["truth"]["values"], effects)["val_loss"]
+    hidden = (cfg.hidden, cfg.hidden_weights) if kind in OFF_CATALOGUE else None
+    loss = validation_loss(log, truth_doc["truth"]["values"], effects, hidden=hidden)["val_loss"]
     gain = 1 - loss / base
-    return {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > ACCEPT_REL)}
+    margin = CORRECTION_REL if kind in OFF_CATALOGUE else ACCEPT_REL
+    return {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > margin)}
 
 
 def noise_floor(log, clean, span) -> float:
@@ -230,7 +231,7 @@ def add_oracle(path: Path, args) -> dict:
         if truth != case["truth"]:
             raise ValueError(f"{path}: case {truth} does not regenerate as recorded ({case['truth']}); wrong plan?")
         log, truth_doc = generate(cfg)
-        case.update(oracle(log, truth_doc, kind, case["baseline_val_loss"]))
+        case.update(oracle(log, truth_doc, kind, case["baseline_val_loss"], cfg))
         print(f"{kind}: oracle reduction {case['oracle_reduction']}, named {case['top1']}", flush=True)
     return old
 
@@ -347,6 +348,10 @@ def summarise(cases, ss, args, wall, complete):
                 # the baseline, and the share above the sensors' noise floor:
                 "improvement_from_baseline": c["reduction"],
                 "reduction_above_noise": c["reduction_above_noise"],
+                # what the true model (the mechanism itself) removes from the
+                # baseline: the ceiling of the improvement from the baseline
+                "oracle_reduction": c.get("oracle_reduction"),
+                "attainable_30": c["oracle_reduction"] >= 0.3 if c.get("oracle_reduction") is not None else None,
                 "truth": c["truth"],
                 "correction": c.get("correction"),
             }
@@ -398,7 +403,8 @@ def report(results):
             f"off-catalogue {o['kind']}: located {o['located']} "
             f"{', '.join(f'{k} {v:.3g}' for k, v in o.items() if k in ('knee_error_m', 'region_jaccard'))}, "
             f"improvement {o['improvement']} "
-            f"(from the baseline {o.get('improvement_from_baseline')}, above noise {o.get('reduction_above_noise')})"
+            f"(from the baseline {o.get('improvement_from_baseline')}, above noise {o.get('reduction_above_noise')}, "
+            f"true model {o.get('oracle_reduction')})"
         )
 
 

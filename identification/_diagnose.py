@@ -177,13 +177,22 @@ def diagnose_log(
         ahead.close()
 
 
-def validation_loss(log, values: dict, effects=(), train_fraction: float = 0.7, options: FitOptions = DEFAULT_OPTIONS):
+def validation_loss(
+    log,
+    values: dict,
+    effects=(),
+    train_fraction: float = 0.7,
+    options: FitOptions = DEFAULT_OPTIONS,
+    hidden=None,
+):
     """`val_loss` (and `val_nrmse`) of the model with `effects` at the physical
     `values` over the validation span, predicted exactly as `diagnose` predicts
     it (windows from the data's states); effects not named are off. With a
     synthetic log's true values and effects, this is the loss a perfect
     diagnosis would reach: the effect is detectable at all only where it beats
-    the baseline by the acceptance margin."""
+    the baseline by the acceptance margin. `hidden = (mechanism, weights)` adds
+    a mechanism outside the catalogue as the plant's `extra` term (one of
+    `tsa_jax.synth._hidden`, as the log was generated with)."""
     unknown = [e for e in effects if e not in EFFECTS]
     if unknown:
         raise ValueError(f"unknown effects {unknown}: the catalogue has {', '.join(EFFECTS)}")
@@ -191,6 +200,20 @@ def validation_loss(log, values: dict, effects=(), train_fraction: float = 0.7, 
     n_train = int(round(train_fraction * n))
     models, datas = models_for([log], tuple(EFFECTS))
     start = start_values([log])
+    if hidden is not None:
+        mechanism, weights = hidden
+        specs = tuple(
+            T.ParamSpec(f"hidden{k}", "", 0.0, -1e9, 1e9, "linear", 1.0, "hidden", "off-catalogue weight")
+            for k in range(len(weights))
+        )
+        models = [
+            TSAFitModel(
+                plant=T.TSAPlant(m.plant.rig, terms=m.plant.terms, extra=mechanism), rest=m.rest, extra_specs=specs
+            )
+            for m in models
+        ]
+        start = {**start, **{s.name: float(w) for s, w in zip(specs, weights, strict=True)}}
+        values = {**values, **{s.name: float(w) for s, w in zip(specs, weights, strict=True)}}
     own = _own(effects)
     # the other effects are off, whatever `values` holds for them
     vals = {**start, **{k: float(v) for k, v in values.items() if k in start and (k not in EFFECT_PARAMS or k in own)}}

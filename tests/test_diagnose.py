@@ -69,7 +69,7 @@ def test_control_accepts_nothing():
 
 def test_off_catalogue_mismatch_is_located_and_corrected():
     spot = StickySpot(lo=0.006, hi=0.012)
-    report, _ = _diagnose(
+    report, truth = _diagnose(
         "sticky", seed=13, hidden=spot, hidden_weights=(0.7,), hidden_info={"kind": "sticky", "f": 0.7}
     )
     m = report["mismatch"][0]
@@ -83,6 +83,14 @@ def test_off_catalogue_mismatch_is_located_and_corrected():
     assert "guide" in " ".join(corr["mechanism"])
     assert report["final"]["val_loss"] < 0.7 * report["baseline"]["val_loss"]
     _check_reference(report)
+    # the true model with the stretch in it (the benchmark's off-catalogue
+    # oracle): at weight zero it is the plain true model (to the integrator's
+    # error: an extra term adds a smoothed 0.5 N s/m to the implicit step's
+    # factor, 6e-6 of the loss here), and the stretch helps
+    log, tv = _LOGS["sticky"], truth["truth"]["values"]
+    plain = validation_loss(log, tv)["val_loss"]
+    assert validation_loss(log, tv, hidden=(spot, (0.0,)))["val_loss"] == pytest.approx(plain, rel=1e-4)
+    assert validation_loss(log, tv, hidden=(spot, (0.7,)))["val_loss"] < 0.97 * plain
 
 
 def _check_reference(report):
