@@ -43,6 +43,7 @@ from ._fit import (
     fit,
     initial_point,
     predict,
+    reweight,
     simulate_windows,
     values_of,
 )
@@ -671,6 +672,7 @@ class CorrectionProblems:
     starts_v: np.ndarray
     mask: np.ndarray
     z0: object
+    quanta: np.ndarray  # (1, C) the sensors' quantisation steps
 
 
 def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) -> CorrectionProblems:
@@ -691,7 +693,8 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
     train, st_t, val, st_v = _problems(models, datas, free_c, values, opts, n_train, n, mask, sigma)
     train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
     z0 = initial_point(train, values)[0]
-    return CorrectionProblems(lib, xr, tr, wn, train, st_t, val, st_v, mask, z0)
+    quanta = np.stack([d.quanta for d in datas])
+    return CorrectionProblems(lib, xr, tr, wn, train, st_t, val, st_v, mask, z0, quanta)
 
 
 def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS, start=None):
@@ -738,7 +741,17 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         _full_refit(cp.train, masks[k], (z, nu0), opts, f"correction refit{tag}", f"the correction ({groups[k]}{tag})")
         for tag, z in starts.items()
     ]
-    _, y, _ = min(refits, key=lambda r: r[2])
+    pk, y, _ = min(refits, key=lambda r: r[2])
+    # The problems are weighted by the catalogue model's noise levels, which
+    # its misfit inflated (a cable's pull: the force's 10-fold), so the refit
+    # barely weighed the channel the mechanism lives in. As the baseline fit's
+    # second pass: noise levels from the corrected model's residuals, then
+    # refitted once more (on run 9's second cable, 62 % became 86 %).
+    train, _ = reweight(pk, y, np.zeros(pk.weight.shape[0], int), np.asarray(sigma), cp.quanta)
+    train = eqx.tree_at(lambda q: q.mask, train, cp.train.mask)
+    what = f"the correction ({groups[k]}, reweighted)"
+    _, y, _ = _full_refit(train, masks[k], y, opts, "correction reweighted", what)
+    cp = dataclasses.replace(cp, train=train)
     full = _validation(cp.val, y[0], masks[k])
     gain_full = _gain(final.val, full)
     refitted = gain_full > gains[k]

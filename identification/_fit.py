@@ -292,17 +292,21 @@ def _sum_squares(problem: Problem, y):
     return jnp.sum(r * r)
 
 
-def _reweight(problem: Problem, y, win: Windows, sigma: np.ndarray, quanta: np.ndarray):
+def reweight(problem: Problem, y, window_log: np.ndarray, sigma: np.ndarray, quanta: np.ndarray):
+    """Noise levels by maximum likelihood at `y`: each log's channel `sigma`
+    (logs, C) scaled by the RMS of its normalised residuals, not below its
+    quantisation noise `quanta / sqrt(12)`; `window_log` (W,) is each window's
+    log. Returns the problem with the new weights, and the new `sigma`."""
     n_data = int(np.prod(problem.weight.shape))
     r = np.asarray(residuals(y, problem))[:n_data].reshape(problem.weight.shape)
     scored = np.asarray(problem.weight) > 0
     new = sigma.copy()
     for k in range(sigma.shape[0]):
         for c in range(sigma.shape[1]):
-            sel = scored[win.log == k][..., c]
-            rms = math.sqrt(float(np.mean(r[win.log == k][..., c][sel] ** 2)))
+            sel = scored[window_log == k][..., c]
+            rms = math.sqrt(float(np.mean(r[window_log == k][..., c][sel] ** 2)))
             new[k, c] = max(sigma[k, c] * rms, quanta[k, c] / math.sqrt(12.0), 1e-12)
-    weight = np.where(scored, 1.0 / new[win.log][:, None, :], 0.0)
+    weight = np.where(scored, 1.0 / new[window_log][:, None, :], 0.0)
     return eqx.tree_at(lambda p: p.weight, problem, jnp.asarray(weight, problem.weight.dtype)), new
 
 
@@ -455,7 +459,7 @@ def fit(
         if k + 1 < passes:
             # Noise levels by maximum likelihood: each log's channel scaled to the
             # RMS of its residuals (not below its quantisation noise), then refit.
-            problem, sigma = _reweight(problem, y, win, sigma, np.stack([d.quanta for d in datas]))
+            problem, sigma = reweight(problem, y, win.log, sigma, np.stack([d.quanta for d in datas]))
     steps = total_steps
     vals = values_of(problem, y[0])
     _, per_log = simulate_windows(problem, y[0], y[1])
