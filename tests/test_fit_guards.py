@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from identification._fit import DEFAULT_OPTIONS, build_problem, fit, initial_point, residuals
+from identification._fit import DEFAULT_OPTIONS, build_problem, fit, initial_point, residuals, reweight
 from identification._fitlogs import BASELINE_FREE, models_for, start_values
 from identification._tsa import PENALTY_WEIGHT, STRING_OMEGA_H, TSAFitModel, stiffness_warning
 from tsa_jax import RigConfig
@@ -108,3 +108,22 @@ def test_warm_up_holds_the_string_and_guide(short_log, monkeypatch):
     prob = build_problem(models, datas, free, values, opts)[0]
     fit(models, datas, free, values, opts, y0=initial_point(prob, values))
     assert len(seen) == 2 and all(np.all(m == 1) for m, _ in seen)
+
+
+def test_reweight_scales_each_channel_by_its_residual_rms_above_the_quantisation_floor(problem):
+    prob, values = problem
+    y = initial_point(prob, values)
+    W, L, C = prob.weight.shape
+    r = np.asarray(residuals(y, prob))[: W * L * C].reshape(W, L, C)
+    scored = np.asarray(prob.weight) > 0
+    rms = np.array([np.sqrt(np.mean(r[..., c][scored[..., c]] ** 2)) for c in range(C)])
+    sigma = 1.0 / np.array([np.asarray(prob.weight)[..., c][scored[..., c]][0] for c in range(C)])[None]
+    quanta = np.zeros((1, C))
+    quanta[0, 1] = 1e3 * sigma[0, 1] * rms[1]  # this channel's floor lies above its residuals
+    new_prob, new = reweight(prob, y, np.zeros(W, int), sigma, quanta)
+    want = sigma[0] * rms
+    want[1] = quanta[0, 1] / np.sqrt(12.0)
+    np.testing.assert_allclose(new[0], want, rtol=1e-12)
+    for c in range(C):
+        np.testing.assert_allclose(np.asarray(new_prob.weight)[..., c][scored[..., c]], 1 / want[c], rtol=1e-12)
+    assert not np.any(np.asarray(new_prob.weight)[~scored])
