@@ -207,14 +207,9 @@ def validation_loss(
             T.ParamSpec(f"hidden{k}", "", 0.0, -1e9, 1e9, "linear", 1.0, "hidden", "off-catalogue weight")
             for k in range(len(weights))
         )
-        models = [
-            TSAFitModel(
-                plant=T.TSAPlant(m.plant.rig, terms=m.plant.terms, extra=mechanism), rest=m.rest, extra_specs=specs
-            )
-            for m in models
-        ]
-        start = {**start, **{s.name: float(w) for s, w in zip(specs, weights, strict=True)}}
-        values = {**values, **{s.name: float(w) for s, w in zip(specs, weights, strict=True)}}
+        models = _with_extra(models, mechanism, specs)
+        named = {s.name: float(w) for s, w in zip(specs, weights, strict=True)}
+        start, values = {**start, **named}, {**values, **named}
     own = _own(effects)
     # the other effects are off, whatever `values` holds for them
     vals = {**start, **{k: float(v) for k, v in values.items() if k in start and (k not in EFFECT_PARAMS or k in own)}}
@@ -675,6 +670,15 @@ class CorrectionProblems:
     quanta: np.ndarray  # (1, C) the sensors' quantisation steps
 
 
+def _with_extra(models, extra, specs) -> list:
+    """The fit models with `extra` as their plant's term outside the catalogue
+    (`TSAPlant.extra`), its weights named by `specs` (`Params.extra`'s order)."""
+    return [
+        TSAFitModel(plant=T.TSAPlant(m.plant.rig, terms=m.plant.terms, extra=extra), rest=m.rest, extra_specs=specs)
+        for m in models
+    ]
+
+
 def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) -> CorrectionProblems:
     """The plant with the feature library (its weights zero) from `values`, as
     training and validation problems; the ridge prior is on the weights."""
@@ -683,8 +687,7 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
     tr = (float(np.quantile(log.theta[:n_train], 0.01)), float(np.quantile(log.theta[:n_train], 0.99)))
     specs, held = library_specs(lib, xr, tr)
     models, datas = models_for([log], tuple(EFFECTS))
-    models = [eqx.tree_at(lambda m: m.plant, m, T.TSAPlant(m.plant.rig, extra=lib)) for m in models]
-    models = [TSAFitModel(plant=m.plant, rest=m.rest, extra_specs=specs) for m in models]
+    models = _with_extra(models, lib, specs)
     wn = weight_names(lib)
     free_c = tuple(free) + wn
     values = {**values, **held, **{w: 0.0 for w in wn}}
