@@ -25,9 +25,11 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+from identification._runtime import configure_jax
 
-jax.config.update("jax_enable_x64", True)
+# as the CLI runs (-O1, float64); no persistent cache, so that each run's
+# timings include compiling
+configure_jax(cache=False)
 
 import numpy as np  # noqa: E402
 

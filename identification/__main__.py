@@ -4,28 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 from pathlib import Path
 
 from tsa_jax._cli import Parser
 
-
-def _configure_jax() -> None:
-    """float64 for fitting; a persistent compilation cache (TSA_JAX_CACHE, 'off'
-    to disable) so that a second run skips XLA compilation; LLVM at -O1, which
-    halves compile time on CPU for the same run time. XLA reads its flags when
-    the backend starts, which is after import but before the first computation."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_backend_optimization_level=1").strip()
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    cache = os.environ.get("TSA_JAX_CACHE", str(Path.home() / ".cache" / "tsa-jax" / "xla"))
-    if cache != "off":
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+from ._runtime import configure_jax
 
 
 def parser() -> Parser:
@@ -181,7 +165,7 @@ def _diagnose(args) -> int:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
-    _configure_jax()
+    configure_jax()
     from tsa_jax.logs import LogError
     from tsa_jax.paramsfile import ParamsFileError
 

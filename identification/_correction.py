@@ -5,12 +5,15 @@ force balance and the shaft's torque balance.
     F_corr(x, v)       = sum_k phi_k(x)     (a_k + b_k tanh(v / v_eps))       [N]
     tau_corr(theta, w) = sum_k psi_k(theta) (c_k + d_k tanh(omega / w_eps))   [N m]
 
-phi_k, psi_k are Gaussian bumps over the range the training span visits;
-beyond the outer centres the forces (a, c) continue linearly (`_bumps`: as a
-natural spline extrapolates; bumps alone would fall to zero there, and a
-validation span that goes higher than the training one then lost a cable's
-pull where it is largest, in blind run 8) and the friction (b, d) keeps its
-edge value (continued linearly, it grew without bound: blind run 10). a, c are
+over the range the training span visits. The forces' phi_k, psi_k are
+piecewise-linear hats (`_hats`: a linear spline), continued beyond the outer
+centres by their outer segment's line: a validation span that goes higher than
+the training one meets a cable's pull where it is largest (bumps alone fell to
+zero there, in blind run 8), and a ramp is represented exactly away from its
+knee, so its slope carries on (Gaussian bumps, continued by their tangent at
+the edge, turned a cable's 0.37 N/mm into -0.12 N/mm there: blind run 9). The
+friction's are Gaussian bumps that keep their edge value (`_bumps`; continued
+linearly, a friction grew without bound: blind run 10). a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
 enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
@@ -57,11 +60,26 @@ class FeatureLibrary:
         # the top of the training range became a friction growing without
         # bound above it (in blind run 10, 13 times the baseline's validation
         # loss on a log whose validation span rose 10 mm higher).
-        phi, psi = _bumps(x, xc, xw), _bumps(theta, tc, tw)
+        phi, psi = _hats(x, xc, xw), _hats(theta, tc, tw)
         phi_held, psi_held = _bumps(x, xc, xw, held=True), _bumps(theta, tc, tw, held=True)
         force = jnp.sum(phi * a + phi_held * b * jnp.tanh(v / V_EPS)[..., None], axis=-1)
         torque = jnp.sum(psi * c + psi_held * d * jnp.tanh(omega / OMEGA_EPS)[..., None], axis=-1)
         return force, torque
+
+
+def _hats(s, centres, width):
+    """Piecewise-linear hats max(0, 1 - |s - c_k| / w), shape (..., K), for
+    centres spaced by w: any weighted sum interpolates its weights linearly, and
+    beyond the outer centres the outer two hats continue their lines (1 + u and
+    1 - u, u = (s - c_k) / w), so the sum goes on along its outer segment."""
+    s = jnp.asarray(s)[..., None]
+    u = (s - centres) / width
+    k = jnp.arange(centres.shape[-1])
+    K = centres.shape[-1]
+    up = jnp.where(k == K - 1, 1.0 + u, jnp.where(k == K - 2, 1.0 - u, 0.0))
+    down = jnp.where(k == 0, 1.0 - u, jnp.where(k == 1, 1.0 + u, 0.0))
+    inside = jnp.maximum(1.0 - jnp.abs(u), 0.0)
+    return jnp.where(s > centres[-1], up, jnp.where(s < centres[0], down, inside))
 
 
 def _bumps(s, centres, width, held=False):
@@ -127,7 +145,8 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
         grid = xs if g.startswith("load") else ts
         centres = w[:K] if g.startswith("load") else w[K + 1 : 2 * K + 1]
         width = w[K] if g.startswith("load") else w[2 * K + 1]
-        profile = (np.asarray(_bumps(jnp.asarray(grid), jnp.asarray(centres), width)) * wk).sum(axis=1)
+        basis = _hats if g.endswith("static") else _bumps
+        profile = (np.asarray(basis(jnp.asarray(grid), jnp.asarray(centres), width)) * wk).sum(axis=1)
         # A constant part is what the baseline's own terms (f_c, the spring's
         # preload) trade against: where it acts is read off the profile less its
         # median, as the contiguous stretch around its extreme above half of it.

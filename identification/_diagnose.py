@@ -733,18 +733,27 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # 5 the held fit recovered half a cable's force and 4 % of the loss, and on
     # another log it predicted the validation span worse than no correction).
     # So the group that fits the training span best (the groups have the same
-    # number of weights) is refitted in full, window states free too.
-    # From the held fit's solution and from zero weights, the lower training
-    # sum of squares kept: on a cable of blind run 10 the held fit's shape (0.03
-    # N/mm above 13.9 mm, where 0.29 N/mm above 12.3 mm was true) trapped the
-    # refit at a 7 % gain, and from zero it found the cable (95 %).
-    k = int(np.argmin(ssqs))
-    starts = {"": zs[k]} if start is not None else {"": zs[k], " from zero": cp.z0}
-    refits = [
-        _full_refit(cp.train, masks[k], (z, nu0), opts, f"correction refit{tag}", f"the correction ({groups[k]}{tag})")
-        for tag, z in starts.items()
-    ]
-    pk, y, _ = min(refits, key=lambda r: r[2])
+    # number of weights), and the one that predicts the validation span best
+    # where that is another, are refitted in full, window states free too; the
+    # lowest training sum of squares is kept. The held fits can rank the right
+    # group second: on blind run 9's second cable at -O1, shaft_static fitted
+    # best held (12196 against 12341; refitted 11955), and load_static, the
+    # cable, predicted best (1.4 %, refitted from zero 4551).
+    # The first from the held fit's solution and from zero weights (on a cable
+    # of blind run 10 the held fit's shape, 0.03 N/mm above 13.9 mm where 0.29
+    # N/mm above 12.3 mm was true, trapped the refit at a 7 % gain, and from
+    # zero it found the cable, 95 %); the second, a check, from its held fit.
+    k_fit, k_val = int(np.argmin(ssqs)), int(np.argmax(gains))
+    tries = [(k_fit, "", zs[k_fit])]
+    if start is None:
+        tries.append((k_fit, " from zero", cp.z0))
+        if k_val != k_fit:
+            tries.append((k_val, "", zs[k_val]))
+    refits = []
+    for g, tag, z in tries:
+        what = f"the correction ({groups[g]}{tag})"
+        refits.append((g, *_full_refit(cp.train, masks[g], (z, nu0), opts, f"correction refit{tag}", what)))
+    k, pk, y, _ = min(refits, key=lambda r: r[3])
     # The problems are weighted by the catalogue model's noise levels, which
     # its misfit inflated (a cable's pull: the force's 10-fold), so the refit
     # barely weighed the channel the mechanism lives in. As the baseline fit's

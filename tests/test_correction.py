@@ -54,9 +54,11 @@ def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
 
 
 def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_outer_centres():
-    """Inside [c_0, c_K-1] the load force is the plain sum of Gaussian bumps;
-    beyond, the static part follows its tangent at the edge and the friction
-    part keeps its edge value (a NumPy reference for both)."""
+    """Inside [c_0, c_K-1] the static load force interpolates its weights
+    linearly between the centres and the friction is the plain sum of Gaussian
+    bumps; beyond, the static part goes on along its outer segment and the
+    friction part keeps its edge value (NumPy references: np.interp, and the
+    bumps' sum)."""
     lib = FeatureLibrary()
     K = lib.n_centres
     rng = np.random.default_rng(3)
@@ -65,27 +67,34 @@ def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_oute
     w = np.concatenate([xc, [xw], np.linspace(0.0, 100.0, K), [100.0 / (K - 1)], a, b, np.zeros(2 * K)])
     bumps = lambda x: np.exp(-0.5 * ((x - xc) / xw) ** 2)  # noqa: E731
 
-    def reference(x, v):
-        return float(bumps(x) @ (a + b * np.tanh(v / V_EPS)))
+    def static(x):  # the linear spline through (c_k, a_k), its end segments extended
+        if x > xc[-1]:
+            return a[-1] + (a[-1] - a[-2]) / xw * (x - xc[-1])
+        if x < xc[0]:
+            return a[0] + (a[1] - a[0]) / xw * (x - xc[0])
+        return float(np.interp(x, xc, a))
 
-    def slope(e):  # d/dx of the static bumps' sum at the edge e
-        return float((bumps(e) * -(e - xc) / xw**2) @ a)
+    def reference(x, v):
+        return static(x) + float(bumps(np.clip(x, xc[0], xc[-1])) @ b) * np.tanh(v / V_EPS)
 
     def force(x, v):
         f, _ = lib(jnp.float64(50.0), jnp.float64(0.0), jnp.float64(x), jnp.float64(v), jnp.asarray(w))
         return float(f)
 
     for v in (-0.01, 0.0, 0.02):
-        for x in np.linspace(0.004, 0.02, 9):
+        for x in (*np.linspace(0.004, 0.02, 9), 0.0071, 0.0153):
             assert force(x, v) == pytest.approx(reference(x, v), rel=1e-12, abs=1e-12)
-        for e, out in ((0.02, (0.021, 0.03, 0.05)), (0.004, (0.003, 0.0, -0.01))):
-            for x in out:
-                assert force(x, v) == pytest.approx(reference(e, v) + slope(e) * (x - e), rel=1e-10, abs=1e-12)
-    # the slope is continuous at the edge, so gradients through x are too
-    g_in = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, jnp.asarray(w))[0])(0.02 - 1e-9)
-    g_out = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, jnp.asarray(w))[0])(0.02 + 1e-9)
-    assert float(g_out) == pytest.approx(float(g_in), rel=1e-5)
-    assert float(g_out) == pytest.approx(slope(0.02), rel=1e-5)
+        for x in (0.021, 0.03, 0.05, 0.003, 0.0, -0.01):
+            assert force(x, v) == pytest.approx(reference(x, v), rel=1e-10, abs=1e-12)
+    # a ramp from a knee on a centre is represented exactly, and its slope goes on
+    ramp = np.maximum(xc - xc[3], 0.0) * 300.0
+    wr = np.concatenate([w[: 2 * K + 2], ramp, np.zeros(3 * K)])
+    for x in (0.013, 0.02, 0.03):
+        f = lib(jnp.float64(50.0), jnp.float64(0.0), jnp.float64(x), jnp.float64(0.0), jnp.asarray(wr))[0]
+        assert float(f) == pytest.approx(300.0 * (x - xc[3]), rel=1e-10)
+    # the slope beyond the edge is the outer segment's, as gradients through x say
+    g_out = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, jnp.asarray(w))[0])(0.025)
+    assert float(g_out) == pytest.approx((a[-1] - a[-2]) / xw, rel=1e-10)
     # the shaft's friction too: far above the twist range, its edge value
     d = rng.normal(size=K)
     w2 = np.concatenate([w[: 2 * K + 2], np.zeros(3 * K), d])

@@ -136,6 +136,33 @@ def test_cable_is_located_and_its_pull_recovered():
             assert f["effect"] not in report["final"]["effects"] and "withdrawn" in report["summary"]
 
 
+def test_the_group_that_predicts_best_is_refitted_where_another_fits_best(monkeypatch):
+    # The held group fits can rank the right group second on the training span
+    # (blind run 9's second cable: shaft_static fitted best held, the cable's
+    # load_static predicted best). Here the ranking is made wrong on purpose:
+    # the held shaft_static fit is reported as the best fit. Only refitting the
+    # group that predicts best too finds the cable's pull.
+    import identification._diagnose as D
+
+    real = D.fit_groups
+
+    def ranked_wrong(problem, masks, z0, nu, **kw):
+        zs, ssqs = real(problem, masks, z0, nu, **kw)
+        ssqs = np.array(ssqs)
+        if len(ssqs) == len(D.GROUPS):
+            ssqs[D.GROUPS.index("shaft_static")] = ssqs.min() - 1.0
+        return zs, ssqs
+
+    monkeypatch.setattr(D, "fit_groups", ranked_wrong)
+    log, _ = generate(
+        SynthConfig(rig=RIG, duration_s=DURATION, seed=14, hidden=CableDrag(x_h=0.008), hidden_weights=(250.0,))
+    )
+    corr = diagnose_log(log, "cable.csv", progress=False)["correction"]
+    assert corr["accepted"] and corr["improvement"] > 0.3, corr
+    assert list(corr["groups"]) == ["load_static"], corr["description"]
+    assert corr["groups"]["load_static"]["ramp"]["slope"] == pytest.approx(-250.0, rel=0.15)
+
+
 def _check(obj, shape, where="report"):
     """A small structural validator for the tsa-diagnosis/1 contract."""
     if isinstance(shape, dict):
