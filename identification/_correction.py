@@ -2,18 +2,19 @@
 catalogue: a sparse regression over a feature library that enters the load's
 force balance and the shaft's torque balance.
 
-    F_corr(x, v)       = sum_k phi_k(x)     (a_k + b_k tanh(v / v_eps))       [N]
-    tau_corr(theta, w) = sum_k psi_k(theta) (c_k + d_k tanh(omega / w_eps))   [N m]
+    F_corr(x, v)       = sum_k h_k(x) a_k     + g_k(x) b_k tanh(v / v_eps)         [N]
+    tau_corr(theta, w) = sum_k h_k(theta) c_k + g_k(theta) d_k tanh(omega / w_eps) [N m]
 
-over the range the training span visits. The forces' phi_k, psi_k are
-piecewise-linear hats (`_hats`: a linear spline), continued beyond the outer
-centres by their outer segment's line: a validation span that goes higher than
-the training one meets a cable's pull where it is largest (bumps alone fell to
-zero there, in blind run 8), and a ramp is represented exactly away from its
-knee, so its slope carries on (Gaussian bumps, continued by their tangent at
-the edge, turned a cable's 0.37 N/mm into -0.12 N/mm there: blind run 9). The
-friction's are Gaussian bumps that keep their edge value (`_bumps`; continued
-linearly, a friction grew without bound: blind run 10). a, c are
+over the range the training span visits. The forces' h_k are piecewise-linear
+hats (`_hats`: a linear spline), continued beyond the outer centres by their
+outer segment's line: a validation span that goes higher than the training one
+meets a cable's pull where it is largest (bumps alone fell to zero there, in
+blind run 8), and a ramp is represented exactly away from its knee, so its
+slope carries on (Gaussian bumps continued by their tangent at the edge: eight
+fitted by least squares to a cable's 0.365 N/mm ramp of blind run 9 have -0.12
+N/mm there, and the correction gained 86 % where the true cable gains 99.6 %).
+The friction's g_k are Gaussian bumps that keep their edge value (`_bumps`;
+continued linearly, a friction grew without bound: blind run 10). a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
 enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
@@ -55,15 +56,15 @@ class FeatureLibrary:
         xc, xw = w[:K], w[K]
         tc, tw = w[K + 1 : 2 * K + 1], w[2 * K + 1]
         a, b, c, d = (w[2 * K + 2 + j * K : 2 * K + 2 + (j + 1) * K] for j in range(4))
-        # Forces continue by their tangent beyond the outer centres, friction
-        # by its edge value: continued by its tangent, a sticky stretch near
-        # the top of the training range became a friction growing without
-        # bound above it (in blind run 10, 13 times the baseline's validation
-        # loss on a log whose validation span rose 10 mm higher).
-        phi, psi = _hats(x, xc, xw), _hats(theta, tc, tw)
-        phi_held, psi_held = _bumps(x, xc, xw, held=True), _bumps(theta, tc, tw, held=True)
-        force = jnp.sum(phi * a + phi_held * b * jnp.tanh(v / V_EPS)[..., None], axis=-1)
-        torque = jnp.sum(psi * c + psi_held * d * jnp.tanh(omega / OMEGA_EPS)[..., None], axis=-1)
+        # Forces go on along their outer segment beyond the outer centres,
+        # friction keeps its edge value: continued by its tangent, a sticky
+        # stretch near the top of the training range became a friction growing
+        # without bound above it (in blind run 10, 13 times the baseline's
+        # validation loss on a log whose validation span rose 10 mm higher).
+        h_x, h_t = _hats(x, xc, xw), _hats(theta, tc, tw)
+        g_x, g_t = _bumps(x, xc, xw), _bumps(theta, tc, tw)
+        force = jnp.sum(h_x * a + g_x * b * jnp.tanh(v / V_EPS)[..., None], axis=-1)
+        torque = jnp.sum(h_t * c + g_t * d * jnp.tanh(omega / OMEGA_EPS)[..., None], axis=-1)
         return force, torque
 
 
@@ -82,19 +83,12 @@ def _hats(s, centres, width):
     return jnp.where(s > centres[-1], up, jnp.where(s < centres[0], down, inside))
 
 
-def _bumps(s, centres, width, held=False):
-    """Gaussian bumps exp(-(s - c_k)^2 / 2 w^2), shape (..., K), continued by
-    their tangent beyond the outer centres: phi_k(s_e) + phi_k'(s_e) (s - s_e),
-    s_e = s clipped to [c_0, c_K-1], so any weighted sum is affine out there
-    with the slope it has at the edge (continuous, and so is its slope).
-    `held`: continued by the edge value phi_k(s_e) instead (bounded)."""
-    s = jnp.asarray(s)
-    edge = jnp.clip(s, centres[0], centres[-1])[..., None]
-    u = (edge - centres) / width
-    phi = jnp.exp(-0.5 * u**2)
-    if held:
-        return phi
-    return phi * (1.0 - u * (s[..., None] - edge) / width)
+def _bumps(s, centres, width):
+    """Gaussian bumps exp(-(s_e - c_k)^2 / 2 w^2), shape (..., K), s_e = s
+    clipped to [c_0, c_K-1]: beyond the outer centres each keeps its edge
+    value, so any weighted sum stays bounded there."""
+    edge = jnp.clip(jnp.asarray(s), centres[0], centres[-1])[..., None]
+    return jnp.exp(-0.5 * ((edge - centres) / width) ** 2)
 
 
 def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dict]:
