@@ -75,8 +75,8 @@ def _hats(s, centres, width):
     1 - u, u = (s - c_k) / w), so the sum goes on along its outer segment."""
     s = jnp.asarray(s)[..., None]
     u = (s - centres) / width
-    k = jnp.arange(centres.shape[-1])
     K = centres.shape[-1]
+    k = jnp.arange(K)
     up = jnp.where(k == K - 1, 1.0 + u, jnp.where(k == K - 2, 1.0 - u, 0.0))
     down = jnp.where(k == 0, 1.0 - u, jnp.where(k == 1, 1.0 + u, 0.0))
     inside = jnp.maximum(1.0 - jnp.abs(u), 0.0)

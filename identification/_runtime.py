@@ -1,5 +1,6 @@
 """How JAX is set up for identification: the CLI's configuration, shared with
-the experiments that stand for it (the blind benchmark, the calibration)."""
+the experiments that stand for it (the blind benchmark, the calibration,
+detectability)."""
 
 from __future__ import annotations
 
