@@ -13,8 +13,9 @@ blind run 8), and a ramp is represented exactly away from its knee, so its
 slope carries on (Gaussian bumps continued by their tangent at the edge: eight
 fitted by least squares to a cable's 0.365 N/mm ramp of blind run 9 have -0.12
 N/mm there, and the correction gained 86 % where the true cable gains 99.6 %).
-The friction's g_k are Gaussian bumps that keep their edge value (`_bumps`;
-continued linearly, a friction grew without bound: blind run 10). a, c are
+The friction's g_k are Gaussian bumps, more of them than hats (a sticky
+stretch has sharp edges: `FeatureLibrary`), that keep their edge value
+(`_bumps`; continued linearly, a friction grew without bound: blind run 10). a, c are
 position-dependent forces (a spring, a cable, a magnet), b, d position-dependent
 friction (a rough stretch of guide, a tight spot of the strands). The weights
 enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
@@ -44,28 +45,51 @@ GROUPS = ("load_static", "load_friction", "shaft_static", "shaft_friction")
 
 @dataclasses.dataclass(frozen=True)
 class FeatureLibrary:
-    """`extra` term of `TSAPlant`: weights `w` = [x centres (K), x width, theta
-    centres (K), theta width, a (K), b (K), c (K), d (K)]; centres and widths are
-    held, a-d fitted. Hashable, and the same for every log of K centres, so one
-    compiled fit serves them all."""
+    """`extra` term of `TSAPlant`. Weights `w`, in `names()` order: for each
+    basis (the static hats, then the friction bumps) its x centres and width and
+    its theta centres and width, then a (n_static), b (n_friction), c
+    (n_static), d (n_friction); centres and widths are held, a-d fitted.
+    Hashable, and the same for every log, so one compiled fit serves them all.
 
-    n_centres: int = 8
+    Friction has more centres than the forces: a sticky stretch of 4-8 mm has
+    sharp edges, and with 8 bumps over a 20 mm stroke the correction gained 62 %
+    on blind run 12's where the true model gains 85 % (12: 84 %). The forces'
+    slope beyond the range is their outer segment's, which shortens as centres
+    are added: at 12 everywhere, run 12's cables fell from 97.8 % and 99.3 % to
+    96 % and 98 %."""
+
+    n_static: int = 8
+    n_friction: int = 12
+
+    def _sizes(self):
+        Ks, Kf = self.n_static, self.n_friction
+        return (Ks, 1, Ks, 1, Kf, 1, Kf, 1, Ks, Kf, Ks, Kf)
 
     def __call__(self, theta, omega, x, v, w):
-        K = self.n_centres
-        xc, xw = w[:K], w[K]
-        tc, tw = w[K + 1 : 2 * K + 1], w[2 * K + 1]
-        a, b, c, d = (w[2 * K + 2 + j * K : 2 * K + 2 + (j + 1) * K] for j in range(4))
+        ends = np.cumsum((0, *self._sizes()))
+        sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = (w[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True))
         # Forces go on along their outer segment beyond the outer centres,
         # friction keeps its edge value: continued by its tangent, a sticky
         # stretch near the top of the training range became a friction growing
         # without bound above it (in blind run 10, 13 times the baseline's
         # validation loss on a log whose validation span rose 10 mm higher).
-        h_x, h_t = _hats(x, xc, xw), _hats(theta, tc, tw)
-        g_x, g_t = _bumps(x, xc, xw), _bumps(theta, tc, tw)
-        force = jnp.sum(h_x * a + g_x * b * jnp.tanh(v / V_EPS)[..., None], axis=-1)
-        torque = jnp.sum(h_t * c + g_t * d * jnp.tanh(omega / OMEGA_EPS)[..., None], axis=-1)
+        h_x, h_t = _hats(x, sx, sxw[0]), _hats(theta, st, stw[0])
+        g_x, g_t = _bumps(x, fx, fxw[0]), _bumps(theta, ft, ftw[0])
+        force = jnp.sum(h_x * a, axis=-1) + jnp.sum(g_x * b, axis=-1) * jnp.tanh(v / V_EPS)
+        torque = jnp.sum(h_t * c, axis=-1) + jnp.sum(g_t * d, axis=-1) * jnp.tanh(omega / OMEGA_EPS)
         return force, torque
+
+    def size(self, group: str) -> int:
+        """How many weights `group` (one of GROUPS) has."""
+        return self.n_static if group.endswith("static") else self.n_friction
+
+    def names(self) -> tuple[str, ...]:
+        """The weights' names, in their order in `w`."""
+        out = []
+        for basis, K in (("", self.n_static), ("f", self.n_friction)):
+            for var in ("x", "t"):
+                out += [f"{basis}c{var}{k}" for k in range(K)] + [f"{basis}w{var}"]
+        return (*out, *weight_names(self))
 
 
 def _hats(s, centres, width):
@@ -96,50 +120,57 @@ def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dic
     widths (spread over the ranges the log visits). The specs are static in the
     compiled fit, so they carry no per-log number: the centres travel as values
     and one compilation serves every log."""
-    K = lib.n_centres
-    xc = [float(v) for v in np.linspace(*x_range, K)]
-    tc = [float(v) for v in np.linspace(*theta_range, K)]
-    xw = float(max((x_range[1] - x_range[0]) / (K - 1), 1e-4))
-    tw = float(max((theta_range[1] - theta_range[0]) / (K - 1), 1e-2))
     specs, held = [], {}
 
     def spec(name, nominal, scale, lo, hi, doc):
         specs.append(T.ParamSpec(name, "", nominal, lo, hi, "linear", scale, "correction", doc))
 
-    for k in range(K):
-        spec(f"cx{k}", 0.0, 1.0, -10.0, 10.0, "x centre [m]")
-        held[f"cx{k}"] = float(xc[k])
-    spec("wx", 1.0, 1.0, 0.0, 10.0, "x width [m]")
-    held["wx"] = float(xw)
-    for k in range(K):
-        spec(f"ct{k}", 0.0, 1.0, -1e4, 1e4, "theta centre [rad]")
-        held[f"ct{k}"] = float(tc[k])
-    spec("wt", 1.0, 1.0, 0.0, 1e4, "theta width [rad]")
-    held["wt"] = float(tw)
+    for basis, K in (("", lib.n_static), ("f", lib.n_friction)):
+        for var, span, floor, unit, bound in (("x", x_range, 1e-4, "m", 10.0), ("t", theta_range, 1e-2, "rad", 1e4)):
+            centres, width = _grid(span, K, floor)
+            for k in range(K):
+                spec(f"{basis}c{var}{k}", 0.0, 1.0, -bound, bound, f"{var} centre [{unit}]")
+                held[f"{basis}c{var}{k}"] = centres[k]
+            spec(f"{basis}w{var}", 1.0, 1.0, 0.0, bound, f"{var} width [{unit}]")
+            held[f"{basis}w{var}"] = width
     for g, scale in zip(GROUPS, (0.1, 0.1, 1e-3, 1e-3), strict=True):
-        for k in range(K):
+        for k in range(lib.size(g)):
             spec(f"{g}{k}", 0.0, scale, -1e3, 1e3, f"{g} weight {k}")
+    assert tuple(sp.name for sp in specs) == lib.names()
     return tuple(specs), held
 
 
+def _grid(span, K, floor):
+    """K centres spread over `span`, spaced by the width (at least `floor`):
+    on a span shorter than (K - 1) floor they spread about its middle instead,
+    so that the hats stay spaced by their width and interpolate their weights."""
+    width = (span[1] - span[0]) / (K - 1)
+    if width >= floor:
+        return [float(v) for v in np.linspace(*span, K)], float(width)
+    mid = 0.5 * (span[0] + span[1])
+    return [float(mid + (k - 0.5 * (K - 1)) * floor) for k in range(K)], float(floor)
+
+
 def weight_names(lib: FeatureLibrary) -> tuple[str, ...]:
-    return tuple(f"{g}{k}" for g in GROUPS for k in range(lib.n_centres))
+    return tuple(f"{g}{k}" for g in GROUPS for k in range(lib.size(g)))
 
 
 def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
     """What the fitted correction looks like: its size per group, where it acts,
     and the mechanism that pattern suggests."""
-    K = lib.n_centres
-    w = np.array([values[s] for s in _all_names(lib)])
     xs = np.linspace(*x_range, 200)
     ts = np.linspace(*theta_range, 200)
     out = {}
     for g in GROUPS:
+        K = lib.size(g)
         wk = np.array([values[f"{g}{k}"] for k in range(K)])
         grid = xs if g.startswith("load") else ts
-        centres = w[:K] if g.startswith("load") else w[K + 1 : 2 * K + 1]
-        width = w[K] if g.startswith("load") else w[2 * K + 1]
-        basis = _hats if g.endswith("static") else _bumps
+        var, (prefix, basis) = (
+            "x" if g.startswith("load") else "t",
+            ("", _hats) if g.endswith("static") else ("f", _bumps),
+        )
+        centres = np.array([values[f"{prefix}c{var}{k}"] for k in range(K)])
+        width = values[f"{prefix}w{var}"]
         profile = (np.asarray(basis(jnp.asarray(grid), jnp.asarray(centres), width)) * wk).sum(axis=1)
         # A constant part is what the baseline's own terms (f_c, the spring's
         # preload) trade against: where it acts is read off the profile less its
@@ -224,11 +255,6 @@ def _hinge_basis(grid, knee, side):
 def ramp_curve(grid, ramp: dict) -> np.ndarray:
     """The hinge `hinge` found, on `grid`."""
     return ramp["offset"] + ramp["slope"] * _hinge_basis(grid, ramp["knee"], ramp["side"])
-
-
-def _all_names(lib: FeatureLibrary):
-    K = lib.n_centres
-    return [f"cx{k}" for k in range(K)] + ["wx"] + [f"ct{k}" for k in range(K)] + ["wt"] + list(weight_names(lib))
 
 
 @eqx.filter_jit

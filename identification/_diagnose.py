@@ -732,11 +732,11 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # (a cable's pull became extra stretch at each window's start: in blind run
     # 5 the held fit recovered half a cable's force and 4 % of the loss, and on
     # another log it predicted the validation span worse than no correction).
-    # So the group that fits the training span best (the groups have the same
-    # number of weights), and the one that predicts the validation span best
-    # where that is another, are refitted in full, window states free too; the
-    # lowest training sum of squares is kept. The held fits can rank the right
-    # group second: on blind run 9's second cable at -O1, shaft_static fitted
+    # So the group that fits the training span best (the friction groups have
+    # four weights more, against sums of squares some 10^4), and the one that
+    # predicts the validation span best where that is another, are refitted in
+    # full, window states free too; the lowest training sum of squares is
+    # kept. The held fits can rank the right group second: on blind run 9's second cable at -O1, shaft_static fitted
     # best held (12196 against 12341; refitted 11955), and load_static, the
     # cable, predicted best (1.4 %; refitted from its held fit, 4552).
     # The first from the held fit's solution and from zero weights (on a cable

@@ -53,19 +53,39 @@ def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
     assert mpimg.imread(path).shape[:2] == (int(2.8 * 110), 8 * 110)
 
 
+def _weights(lib, values):
+    """`w` in the library's order from named values (weights not named: 0)."""
+    return jnp.asarray([values.get(name, 0.0) for name in lib.names()])
+
+
+def _grids(lib, xc, tc):
+    """Named centres and widths: the static hats and the friction bumps at
+    their counts over [xc] (m) and [tc] (rad)."""
+    out = {}
+    for prefix, K in (("", lib.n_static), ("f", lib.n_friction)):
+        for var, (lo, hi) in (("x", xc), ("t", tc)):
+            out |= {f"{prefix}c{var}{k}": c for k, c in enumerate(np.linspace(lo, hi, K))}
+            out[f"{prefix}w{var}"] = (hi - lo) / (K - 1)
+    return out
+
+
 def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_outer_centres():
     """Inside [c_0, c_K-1] the static load force interpolates its weights
     linearly between the centres and the friction is the plain sum of Gaussian
     bumps; beyond, the static part goes on along its outer segment and the
     friction part keeps its edge value (NumPy references: np.interp, and the
-    bumps' sum)."""
+    bumps' sum). The two bases have their own centres."""
     lib = FeatureLibrary()
-    K = lib.n_centres
+    Ks, Kf = lib.n_static, lib.n_friction
+    assert Ks != Kf  # so that a layout mixing them up would fail here
     rng = np.random.default_rng(3)
-    xc, xw = np.linspace(0.004, 0.02, K), 0.016 / (K - 1)
-    a, b = rng.normal(size=K), rng.normal(size=K)
-    w = np.concatenate([xc, [xw], np.linspace(0.0, 100.0, K), [100.0 / (K - 1)], a, b, np.zeros(2 * K)])
-    bumps = lambda x: np.exp(-0.5 * ((x - xc) / xw) ** 2)  # noqa: E731
+    grids = _grids(lib, (0.004, 0.02), (0.0, 100.0))
+    xc, xw = np.linspace(0.004, 0.02, Ks), 0.016 / (Ks - 1)
+    fc, fw = np.linspace(0.004, 0.02, Kf), 0.016 / (Kf - 1)
+    a, b = rng.normal(size=Ks), rng.normal(size=Kf)
+    named = {**grids, **{f"load_static{k}": a[k] for k in range(Ks)}, **{f"load_friction{k}": b[k] for k in range(Kf)}}
+    w = _weights(lib, named)
+    bumps = lambda x: np.exp(-0.5 * ((x - fc) / fw) ** 2)  # noqa: E731
 
     def static(x):  # the linear spline through (c_k, a_k), its end segments extended
         if x > xc[-1]:
@@ -75,10 +95,10 @@ def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_oute
         return float(np.interp(x, xc, a))
 
     def reference(x, v):
-        return static(x) + float(bumps(np.clip(x, xc[0], xc[-1])) @ b) * np.tanh(v / V_EPS)
+        return static(x) + float(bumps(np.clip(x, fc[0], fc[-1])) @ b) * np.tanh(v / V_EPS)
 
-    def force(x, v):
-        f, _ = lib(jnp.float64(50.0), jnp.float64(0.0), jnp.float64(x), jnp.float64(v), jnp.asarray(w))
+    def force(x, v, w=w):
+        f, _ = lib(jnp.float64(50.0), jnp.float64(0.0), jnp.float64(x), jnp.float64(v), w)
         return float(f)
 
     for v in (-0.01, 0.0, 0.02):
@@ -88,18 +108,42 @@ def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_oute
             assert force(x, v) == pytest.approx(reference(x, v), rel=1e-10, abs=1e-12)
     # a ramp from a knee on a centre is represented exactly, and its slope goes on
     ramp = np.maximum(xc - xc[3], 0.0) * 300.0
-    wr = np.concatenate([w[: 2 * K + 2], ramp, np.zeros(3 * K)])
+    wr = _weights(lib, {**grids, **{f"load_static{k}": ramp[k] for k in range(Ks)}})
     for x in (0.013, 0.02, 0.03):
-        f = lib(jnp.float64(50.0), jnp.float64(0.0), jnp.float64(x), jnp.float64(0.0), jnp.asarray(wr))[0]
-        assert float(f) == pytest.approx(300.0 * (x - xc[3]), rel=1e-10)
+        assert force(x, 0.0, wr) == pytest.approx(300.0 * (x - xc[3]), rel=1e-10)
     # the slope beyond the edge is the outer segment's, as gradients through x say
-    g_out = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, jnp.asarray(w))[0])(0.025)
+    g_out = jax.grad(lambda x: lib(50.0, 0.0, x, 0.0, w)[0])(0.025)
     assert float(g_out) == pytest.approx((a[-1] - a[-2]) / xw, rel=1e-10)
     # the shaft's friction too: far above the twist range, its edge value
-    d = rng.normal(size=K)
-    w2 = np.concatenate([w[: 2 * K + 2], np.zeros(3 * K), d])
-    tc, tw = np.linspace(0.0, 100.0, K), 100.0 / (K - 1)
+    d = rng.normal(size=Kf)
+    w2 = _weights(lib, {**grids, **{f"shaft_friction{k}": d[k] for k in range(Kf)}})
+    tc, tw = np.linspace(0.0, 100.0, Kf), 100.0 / (Kf - 1)
     edge = float(np.exp(-0.5 * ((100.0 - tc) / tw) ** 2) @ d) * np.tanh(2.0 / OMEGA_EPS)
     for theta in (100.0, 150.0, 400.0):
-        tau = lib(jnp.float64(theta), jnp.float64(2.0), jnp.float64(0.01), jnp.float64(0.0), jnp.asarray(w2))[1]
+        tau = lib(jnp.float64(theta), jnp.float64(2.0), jnp.float64(0.01), jnp.float64(0.0), w2)[1]
         assert float(tau) == pytest.approx(edge, rel=1e-12)
+
+
+@pytest.mark.parametrize("x_range", [(0.004, 0.02), (0.01, 0.0103)])
+def test_the_held_centres_are_spaced_by_the_width_so_the_force_interpolates_its_weights(x_range):
+    """Over a stroke the centres span the range the log visits; over one
+    shorter than (K - 1) times the width's floor (0.1 mm) they spread about its
+    middle at the floor, so the static force still passes through its weights."""
+    from identification._correction import library_specs
+
+    lib = FeatureLibrary()
+    K = lib.n_static
+    specs, held = library_specs(lib, x_range, (0.0, 100.0))
+    assert tuple(s.name for s in specs) == lib.names()
+    xc = np.array([held[f"cx{k}"] for k in range(K)])
+    xw = held["wx"]
+    if x_range[1] - x_range[0] >= 1e-4 * (K - 1):
+        np.testing.assert_array_equal(xc, np.linspace(*x_range, K))
+    else:
+        assert xw == 1e-4
+        assert xc.mean() == pytest.approx(np.mean(x_range), abs=1e-15)
+    np.testing.assert_allclose(np.diff(xc), xw, rtol=1e-9)
+    a = np.random.default_rng(5).normal(size=K)
+    w = _weights(lib, {**held, **{f"load_static{k}": a[k] for k in range(K)}})
+    f = [float(lib(50.0, 0.0, jnp.float64(c), 0.0, w)[0]) for c in xc]
+    np.testing.assert_allclose(f, a, rtol=1e-9, atol=1e-12)
