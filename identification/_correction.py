@@ -56,7 +56,7 @@ class FeatureLibrary:
     on blind run 12's where the true model gains 85 % (12: 84 %). The forces'
     slope beyond the range is their outer segment's, which shortens as centres
     are added: at 12 everywhere, run 12's cables fell from 97.8 % and 99.3 % to
-    96 % and 98 %."""
+    95.7 % and 97.7 %."""
 
     n_static: int = 8
     n_friction: int = 12
