@@ -61,12 +61,14 @@ class FeatureLibrary:
     n_static: int = 8
     n_friction: int = 12
 
-    def _sizes(self):
-        Ks, Kf = self.n_static, self.n_friction
-        return (Ks, 1, Ks, 1, Kf, 1, Kf, 1, Ks, Kf, Ks, Kf)
+    def bases(self) -> tuple[tuple[str, int], ...]:
+        """(name prefix, centres) of each basis, in their order in `w`."""
+        return (("", self.n_static), ("f", self.n_friction))
 
     def __call__(self, theta, omega, x, v, w):
-        ends = np.cumsum((0, *self._sizes()))
+        # per basis: x centres, x width, theta centres, theta width; then a-d
+        sizes = [n for _, K in self.bases() for n in (K, 1, K, 1)] + [self.size(g) for g in GROUPS]
+        ends = np.cumsum((0, *sizes))
         sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = (w[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True))
         # Forces go on along their outer segment beyond the outer centres,
         # friction keeps its edge value: continued by its tangent, a sticky
@@ -86,7 +88,7 @@ class FeatureLibrary:
     def names(self) -> tuple[str, ...]:
         """The weights' names, in their order in `w`."""
         out = []
-        for basis, K in (("", self.n_static), ("f", self.n_friction)):
+        for basis, K in self.bases():
             for var in ("x", "t"):
                 out += [f"{basis}c{var}{k}" for k in range(K)] + [f"{basis}w{var}"]
         return (*out, *weight_names(self))
@@ -125,7 +127,7 @@ def library_specs(lib: FeatureLibrary, x_range, theta_range) -> tuple[tuple, dic
     def spec(name, nominal, scale, lo, hi, doc):
         specs.append(T.ParamSpec(name, "", nominal, lo, hi, "linear", scale, "correction", doc))
 
-    for basis, K in (("", lib.n_static), ("f", lib.n_friction)):
+    for basis, K in lib.bases():
         for var, span, floor, unit, bound in (("x", x_range, 1e-4, "m", 10.0), ("t", theta_range, 1e-2, "rad", 1e4)):
             centres, width = _grid(span, K, floor)
             for k in range(K):
@@ -165,10 +167,8 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
         K = lib.size(g)
         wk = np.array([values[f"{g}{k}"] for k in range(K)])
         grid = xs if g.startswith("load") else ts
-        var, (prefix, basis) = (
-            "x" if g.startswith("load") else "t",
-            ("", _hats) if g.endswith("static") else ("f", _bumps),
-        )
+        var = "x" if g.startswith("load") else "t"
+        prefix, basis = ("", _hats) if g.endswith("static") else ("f", _bumps)
         centres = np.array([values[f"{prefix}c{var}{k}"] for k in range(K)])
         width = values[f"{prefix}w{var}"]
         profile = (np.asarray(basis(jnp.asarray(grid), jnp.asarray(centres), width)) * wk).sum(axis=1)

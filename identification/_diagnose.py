@@ -736,9 +736,10 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # four weights more, against sums of squares some 10^4), and the one that
     # predicts the validation span best where that is another, are refitted in
     # full, window states free too; the lowest training sum of squares is
-    # kept. The held fits can rank the right group second: on blind run 9's second cable at -O1, shaft_static fitted
-    # best held (12196 against 12341; refitted 11955), and load_static, the
-    # cable, predicted best (1.4 %; refitted from its held fit, 4552).
+    # kept. The held fits can rank the right group second: on blind run 9's
+    # second cable at -O1, shaft_static fitted best held (12196 against 12341;
+    # refitted 11955), and load_static, the cable, predicted best (1.4 %;
+    # refitted from its held fit, 4552).
     # The first from the held fit's solution and from zero weights (on a cable
     # of blind run 10 the held fit's shape, 0.03 N/mm above 13.9 mm where 0.29
     # N/mm above 12.3 mm was true, trapped the refit at a 7 % gain, and from
