@@ -266,43 +266,63 @@ def _linearise(problem: Problem, z, nu):
 
 def fit_groups(problem: Problem, masks: np.ndarray, z0, nu, max_iter: int = 6, rtol: float = 1e-3, report=None):
     """Fit each row of `masks` (the active columns of `z`) from `z0`, the window
-    nuisances held at `nu`, by Levenberg-Marquardt on the host: the Jacobian
-    from the compiled `_linearise`, the damped step `min |r + J dz|^2 +
-    lam |D dz|^2` (D: the columns' norms) by least squares, `lam` raised tenfold
-    until the sum of squares falls and lowered after a success. `problem.mask`
-    must cover every row's columns (a column outside a row stays at `z0`, for a
-    weight zero). The correction's weights enter the dynamics linearly, so a few
-    steps do; one Jacobian at `z0` serves every row's first step. Returns the
-    solutions (one row per mask) and their sums of squares."""
+    nuisances held at `nu`, by `levenberg_marquardt` on the host with the
+    Jacobian from the compiled `_linearise`. `problem.mask` must cover every
+    row's columns (a column outside a row stays at `z0`, for a weight zero).
+    The correction's weights enter the dynamics linearly, so a few steps do;
+    one Jacobian at `z0` serves every row's first step. Returns the solutions
+    (one row per mask) and their sums of squares."""
     r0, J0 = (np.asarray(a) for a in _linearise(problem, z0, nu))
+    linearise = lambda z: tuple(np.asarray(a) for a in _linearise(problem, jnp.asarray(z), nu))  # noqa: E731
+    sum_squares = lambda z: float(_sum_squares(problem, (jnp.asarray(z), nu)))  # noqa: E731
     zs, ssqs = [], []
     for g, m in enumerate(np.asarray(masks)):
-        cols = np.flatnonzero(m > 0)
-        z, r, J, ssq, lam = np.array(z0), r0, J0, float(r0 @ r0), 1e-3
-        for it in range(max_iter):
-            if it:
-                r, J = (np.asarray(a) for a in _linearise(problem, jnp.asarray(z), nu))
-            A = J[:, cols]
-            norms = np.linalg.norm(A, axis=0)
-            D = np.maximum(norms, 1e-12 * max(norms.max(), 1e-300))
-            for _ in range(8):
-                M = np.concatenate([A, np.sqrt(lam) * np.diag(D)])
-                dz = np.linalg.lstsq(M, np.concatenate([-r, np.zeros(len(cols))]), rcond=None)[0]
-                trial = z.copy()
-                trial[cols] += dz
-                new = float(_sum_squares(problem, (jnp.asarray(trial), nu)))
-                if np.isfinite(new) and new < ssq:
-                    lam = max(lam / 10.0, 1e-9)
-                    break
-                lam *= 10.0
-            else:
-                break
-            settled = ssq - new <= rtol * new
-            z, ssq = trial, new
-            if report:
-                report(g, it + 1, ssq)
-            if settled:
-                break
+        step = None if report is None else (lambda it, ssq, g=g: report(g, it, ssq))
+        z, ssq = levenberg_marquardt(
+            linearise, sum_squares, np.array(z0), np.flatnonzero(m > 0), (r0, J0), max_iter, rtol, step
+        )
         zs.append(z)
         ssqs.append(ssq)
     return jnp.asarray(np.stack(zs)), np.asarray(ssqs)
+
+
+UNDAMPED = 1e-2
+
+
+def levenberg_marquardt(linearise, sum_squares, z, cols, first, max_iter: int = 6, rtol: float = 1e-3, report=None):
+    """Levenberg-Marquardt in the columns `cols` of `z`: the damped step
+    `min |r + J dz|^2 + lam |D dz|^2` (D: the columns' norms) by least squares,
+    `lam` raised tenfold until the sum of squares falls and lowered after a
+    success. `linearise(z)` gives `(r, J)`, `first` is that at the start.
+    Stops after `max_iter` steps, when no step lowers the sum of squares, or
+    when a step taken at `lam <= UNDAMPED` (within about 1 % of Gauss-Newton's)
+    gains under `rtol` of it. Returns the point and its sum of squares."""
+    (r, J), lam = first, 1e-3
+    ssq = float(r @ r)
+    for it in range(max_iter):
+        if it:
+            r, J = linearise(z)
+        A = J[:, cols]
+        norms = np.linalg.norm(A, axis=0)
+        D = np.maximum(norms, 1e-12 * max(norms.max(), 1e-300))
+        for _ in range(8):
+            M = np.concatenate([A, np.sqrt(lam) * np.diag(D)])
+            dz = np.linalg.lstsq(M, np.concatenate([-r, np.zeros(len(cols))]), rcond=None)[0]
+            trial = z.copy()
+            trial[cols] += dz
+            new = sum_squares(trial)
+            if np.isfinite(new) and new < ssq:
+                break
+            lam *= 10.0
+        else:
+            break
+        # A step the damping shortened gains little because it is short, not
+        # because the minimum is near: only a nearly undamped step's gain says so.
+        settled = ssq - new <= rtol * new and lam <= UNDAMPED
+        lam = max(lam / 10.0, 1e-9)
+        z, ssq = trial, new
+        if report:
+            report(it + 1, ssq)
+        if settled:
+            break
+    return z, ssq

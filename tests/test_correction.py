@@ -1,12 +1,13 @@
-"""The learned correction: its features beyond the training range, and its
-description (a ramp is read by its knee)."""
+"""The learned correction: its features beyond the training range, its
+description (a ramp is read by its knee) and the Levenberg-Marquardt steps
+that fit it."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from identification._correction import FeatureLibrary, hinge
+from identification._correction import FeatureLibrary, hinge, levenberg_marquardt
 from tsa_jax._effects import OMEGA_EPS, V_EPS
 
 X = np.linspace(0.002, 0.03, 200)
@@ -147,3 +148,49 @@ def test_the_held_centres_are_spaced_by_the_width_so_the_force_interpolates_its_
     w = _weights(lib, {**held, **{f"load_static{k}": a[k] for k in range(K)}})
     f = [float(lib(50.0, 0.0, jnp.float64(c), 0.0, w)[0]) for c in xc]
     np.testing.assert_allclose(f, a, rtol=1e-9, atol=1e-12)
+
+
+def _lm(f, z0, **kw):
+    """`levenberg_marquardt` on `f` from `z0`, the Jacobian by central
+    differences; returns the point, its sum of squares and the steps' sums."""
+
+    def jac(z, h=1e-7):
+        return np.stack([(f(z + h * e) - f(z - h * e)) / (2 * h) for e in np.eye(z.size)], axis=1)
+
+    steps = []
+    z, ssq = levenberg_marquardt(
+        lambda z: (f(z), jac(z)),
+        lambda z: float(f(z) @ f(z)),
+        np.array(z0, float),
+        np.arange(len(z0)),
+        (f(np.asarray(z0, float)), jac(np.asarray(z0, float))),
+        report=lambda it, q: steps.append(q),
+        **kw,
+    )
+    return z, ssq, steps
+
+
+def test_a_step_the_damping_shortened_does_not_end_the_fit():
+    # The exponential's Gauss-Newton step from deep in its flat tail overshoots
+    # by e^10: the first step that lowers the sum of squares is damped to a
+    # thousandth and gains 0.07 %, under rtol. Counting that as settled (cable
+    # 1 of blind run 13) left the fit at its start.
+    f = lambda z: np.array([z[0] - 1.0, 3.0 * (np.exp(2.0 * z[1]) - 1.0)])  # noqa: E731
+    z, ssq, steps = _lm(f, [0.0, -5.0], max_iter=6, rtol=1e-3)
+    start = float(f(np.array([0.0, -5.0])) @ f(np.array([0.0, -5.0])))
+    assert 1.0 - steps[0] / start < 1e-3
+    assert len(steps) == 6
+    assert ssq < 1e-3 * start
+    assert z[0] == pytest.approx(1.0, abs=0.05) and abs(z[1]) < 0.01
+
+
+def test_an_undamped_step_that_gains_under_rtol_ends_the_fit():
+    # linear: the first step is the minimum, the second gains nothing
+    A = np.array([[1.0, 2.0], [0.5, -1.0], [3.0, 0.2]])
+    b = np.array([1.0, 2.0, -1.0])
+    f = lambda z: A @ z - b  # noqa: E731
+    z, ssq, steps = _lm(f, [4.0, -3.0], max_iter=6, rtol=1e-3)
+    best = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert len(steps) == 2
+    np.testing.assert_allclose(z, best, atol=1e-5)
+    assert ssq == pytest.approx(float(np.sum((A @ best - b) ** 2)), rel=1e-8)
