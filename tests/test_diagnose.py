@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+import identification._diagnose as D
 from identification._diagnose import _moved, diagnose_log, validation_loss
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -37,11 +38,27 @@ _CACHE = {}
 _LOGS = {}
 
 
+_CORRECTION_CALLS = {}
+
+
 def _diagnose(name, **cfg):
     if name not in _CACHE:
         log, truth = generate(SynthConfig(rig=RIGS.get(name, RIG), duration_s=DURATION, **cfg))
         _LOGS[name] = log
-        _CACHE[name] = (diagnose_log(log, f"{name}.csv", progress=False), truth)
+        # the learned correction's fits are recorded, so that a test can fit
+        # it again from the same catalogue model without a whole diagnosis
+        real, calls = D._fit_correction, []
+
+        def spy(*args, **kw):
+            calls.append((args, kw))
+            return real(*args, **kw)
+
+        D._fit_correction = spy
+        try:
+            _CACHE[name] = (diagnose_log(log, f"{name}.csv", progress=False), truth)
+        finally:
+            D._fit_correction = real
+        _CORRECTION_CALLS[name] = calls
     return _CACHE[name]
 
 
@@ -104,14 +121,21 @@ def _check_reference(report):
     assert ref["adopted"] == (ref["physical"] and ref["improvement"] > 0)
 
 
+def _cable():
+    return _diagnose(
+        "cable",
+        seed=14,
+        hidden=CableDrag(x_h=0.008),
+        hidden_weights=(250.0,),
+        hidden_info={"kind": "cable", "k": 250.0},
+    )[0]
+
+
 def test_cable_is_located_and_its_pull_recovered():
     # The chosen correction group is refitted with the windows' initial states
     # free: held where the catalogue model left them, they had absorbed the
     # cable's pull (on this log the held fit alone recovers under half of it).
-    cable = CableDrag(x_h=0.008)
-    report, _ = _diagnose(
-        "cable", seed=14, hidden=cable, hidden_weights=(250.0,), hidden_info={"kind": "cable", "k": 250.0}
-    )
+    report = _cable()
     corr = report["correction"]
     assert corr["accepted"] and corr["improvement"] > 0.3, corr
     static = corr["groups"].get("load_static")
@@ -141,25 +165,27 @@ def test_the_group_that_predicts_best_is_refitted_where_another_fits_best(monkey
     # (blind run 9's second cable: shaft_static fitted best held, the cable's
     # load_static predicted best). Here the ranking is made wrong on purpose:
     # the held shaft_static fit is reported as the best fit. Only refitting the
-    # group that predicts best too finds the cable's pull.
-    import identification._diagnose as D
-
+    # group that predicts best too finds the cable's pull. The correction is
+    # fitted again on the cable log's catalogue model, as its diagnosis did.
+    _cable()
+    (args, kw), *_ = _CORRECTION_CALLS["cable"]
+    assert kw.get("start") is None and len(kw.get("groups", D.GROUPS)) == len(D.GROUPS)
     real = D.fit_groups
 
     def ranked_wrong(problem, masks, z0, nu, **kw):
         zs, ssqs = real(problem, masks, z0, nu, **kw)
         ssqs = np.array(ssqs)
-        if len(ssqs) == len(D.GROUPS):
-            ssqs[D.GROUPS.index("shaft_static")] = ssqs.min() - 1.0
+        honest = int(np.argmin(ssqs))
+        ssqs[D.GROUPS.index("shaft_static")] = ssqs.min() - 1.0
+        ranked.append(D.GROUPS[honest])
         return zs, ssqs
 
+    ranked = []
     monkeypatch.setattr(D, "fit_groups", ranked_wrong)
-    log, _ = generate(
-        SynthConfig(rig=RIG, duration_s=DURATION, seed=14, hidden=CableDrag(x_h=0.008), hidden_weights=(250.0,))
-    )
-    corr = diagnose_log(log, "cable.csv", progress=False)["correction"]
-    assert corr["accepted"] and corr["improvement"] > 0.3, corr
-    assert list(corr["groups"]) == ["load_static"], corr["description"]
+    corr = D._fit_correction(*args, **kw)
+    assert ranked and ranked[0] != "shaft_static", ranked  # the ranking was made wrong
+    assert corr["gain"] > 0.3, corr["gain"]
+    assert list(corr["groups"]) == ["load_static"], corr["groups"]
     assert corr["groups"]["load_static"]["ramp"]["slope"] == pytest.approx(-250.0, rel=0.15)
 
 
