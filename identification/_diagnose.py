@@ -732,24 +732,28 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # (a cable's pull became extra stretch at each window's start: in blind run
     # 5 the held fit recovered half a cable's force and 4 % of the loss, and on
     # another log it predicted the validation span worse than no correction).
-    # So the group that fits the training span best (the friction groups have
-    # four weights more, against sums of squares some 10^4), and the one that
-    # predicts the validation span best where that is another, are refitted in
-    # full, window states free too; the lowest training sum of squares is
-    # kept. The held fits can rank the right group second: on blind run 9's
-    # second cable at -O1, shaft_static fitted best held (12196 against 12341;
-    # refitted 11955), and load_static, the cable, predicted best (1.4 %;
-    # refitted from its held fit, 4552).
-    # The first from the held fit's solution and from zero weights (on a cable
+    # So the two groups that fit the training span best (the friction groups
+    # have four weights more, against sums of squares some 10^4), and the one
+    # that predicts the validation span best where that is a third, are
+    # refitted in full, window states free too; the lowest training sum of
+    # squares is kept. Either ranking can put the right group second: on
+    # blind run 9's second cable at -O1, shaft_static fitted best held (12196
+    # against 12341; refitted 11955), and load_static, the cable, predicted
+    # best (1.4 %; refitted from its held fit, 4552); on the cable of
+    # tests/test_diagnose.py, load_static fits best held (4462 against 5683)
+    # and predicts worst (-99 %).
+    # The best from the held fit's solution and from zero weights (on a cable
     # of blind run 10 the held fit's shape, 0.03 N/mm above 13.9 mm where 0.29
     # N/mm above 12.3 mm was true, trapped the refit at a 7 % gain, and from
-    # zero it found the cable, 95 %); the second, a check, from its held fit.
-    k_fit, k_val = int(np.argmin(ssqs)), int(np.argmax(gains))
+    # zero it found the cable, 95 %); the others from their held fits.
+    order = [int(k) for k in np.argsort(ssqs)]
+    k_fit, k_val = order[0], int(np.argmax(gains))
     tries = [(k_fit, "", zs[k_fit])]
     if start is None:
         tries.append((k_fit, " from zero", cp.z0))
-        if k_val != k_fit:
-            tries.append((k_val, "", zs[k_val]))
+        for k in dict.fromkeys(order[1:2] + [k_val]):
+            if k != k_fit:
+                tries.append((k, "", zs[k]))
     refits = []
     for g, tag, z in tries:
         what = f"the correction ({groups[g]}{tag})"

@@ -160,13 +160,15 @@ def test_cable_is_located_and_its_pull_recovered():
             assert f["effect"] not in report["final"]["effects"] and "withdrawn" in report["summary"]
 
 
-def test_the_group_that_predicts_best_is_refitted_where_another_fits_best(monkeypatch):
+def test_the_second_best_held_fit_is_refitted_too(monkeypatch):
     # The held group fits can rank the right group second on the training span
     # (blind run 9's second cable: shaft_static fitted best held, the cable's
-    # load_static predicted best). Here the ranking is made wrong on purpose:
-    # the held shaft_static fit is reported as the best fit. Only refitting the
-    # group that predicts best too finds the cable's pull. The correction is
-    # fitted again on the cable log's catalogue model, as its diagnosis did.
+    # load_static second). Here the ranking is made wrong on purpose: the held
+    # shaft_static fit is reported as the best fit. The validation span cannot
+    # rescue it (load_static's held fit predicts it worse than shaft_static's):
+    # only refitting the second best fit too finds the cable's pull. The
+    # correction is fitted again on the cable log's catalogue model, as its
+    # diagnosis did.
     _cable()
     (args, kw), *_ = _CORRECTION_CALLS["cable"]
     assert kw.get("start") is None and len(kw.get("groups", D.GROUPS)) == len(D.GROUPS)

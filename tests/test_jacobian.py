@@ -73,7 +73,9 @@ def test_columns_match_central_differences(point, column):
         e = jnp.zeros_like(z).at[k].set(1.0)
         f = lambda h: residuals((z + h * e, nu), prob)  # noqa: E731
         col = Jz[:, k]
-        h = 1e-5
+        # a coordinate unit is e-fold of the value; at 1e-5 the residuals'
+        # roundoff (jax 0.10.2 here: 1e-4 of the column) beats the truncation
+        h = 1e-3
     fd = (4 * (f(h / 2) - f(-h / 2)) / h - (f(h) - f(-h)) / (2 * h)) / 3
     scale = float(jnp.max(jnp.abs(col)))
     assert scale > 0
