@@ -746,14 +746,10 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # of blind run 10 the held fit's shape, 0.03 N/mm above 13.9 mm where 0.29
     # N/mm above 12.3 mm was true, trapped the refit at a 7 % gain, and from
     # zero it found the cable, 95 %); the others from their held fits.
-    order = [int(k) for k in np.argsort(ssqs)]
-    k_fit, k_val = order[0], int(np.argmax(gains))
-    tries = [(k_fit, "", zs[k_fit])]
     if start is None:
-        tries.append((k_fit, " from zero", cp.z0))
-        for k in dict.fromkeys(order[1:2] + [k_val]):
-            if k != k_fit:
-                tries.append((k, "", zs[k]))
+        tries = [(k, tag, cp.z0 if tag else zs[k]) for k, tag in refit_starts(ssqs, gains)]
+    else:
+        tries = [(0, "", zs[0])]
     refits = []
     for g, tag, z in tries:
         what = f"the correction ({groups[g]}{tag})"
@@ -797,6 +793,16 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
         "starts": (cp.starts_t, cp.starts_v),
         "z0": cp.z0,
     }
+
+
+def refit_starts(ssqs, gains) -> list[tuple[int, str]]:
+    """The held group fits refitted in full, as (group, tag): the best fit
+    (lowest sum of squares `ssqs`) from its held weights and from zero weights
+    (tag " from zero"), the second best fit, and the best on the validation
+    span (highest `gains`) where that is a third, from their held weights."""
+    order = [int(k) for k in np.argsort(ssqs)]
+    out = [(order[0], ""), (order[0], " from zero")]
+    return out + [(k, "") for k in dict.fromkeys(order[1:2] + [int(np.argmax(gains))]) if k != order[0]]
 
 
 def correction_summary(corr: dict) -> tuple[str, dict]:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from identification._correction import FeatureLibrary, hinge, levenberg_marquardt
+from identification._diagnose import refit_starts
 from tsa_jax._effects import OMEGA_EPS, V_EPS
 
 X = np.linspace(0.002, 0.03, 200)
@@ -194,3 +195,22 @@ def test_an_undamped_step_that_gains_under_rtol_ends_the_fit():
     assert len(steps) == 2
     np.testing.assert_allclose(z, best, atol=1e-5)
     assert ssq == pytest.approx(float(np.sum((A @ best - b) ** 2)), rel=1e-8)
+
+
+@pytest.mark.parametrize(
+    "ssqs, gains, want",
+    [
+        # the right group second on training and first on validation (blind run 9)
+        ([12341, 13000, 12196, 12500], [0.014, -0.1, -0.2, -0.3], [2, 2, 0]),
+        # the right group best on training, worst on validation (the test cable, float32)
+        ([4462, 5962, 5800, 5683], [-0.99, -0.24, -0.17, -0.16], [0, 0, 3]),
+        # second on training, worst on validation: only the second best fit finds it
+        ([4462, 5962, 4000, 5683], [-0.99, -0.24, -0.09, -0.16], [2, 2, 0]),
+        # a third group best on validation is refitted as well
+        ([4462, 5962, 4000, 5683], [-0.99, -0.24, -0.09, 0.02], [2, 2, 0, 3]),
+    ],
+)
+def test_the_best_two_held_fits_and_the_best_prediction_are_refitted(ssqs, gains, want):
+    starts = refit_starts(np.array(ssqs), gains)
+    assert [k for k, _ in starts] == want
+    assert [tag for _, tag in starts] == ["", " from zero"] + [""] * (len(want) - 2)

@@ -160,15 +160,15 @@ def test_cable_is_located_and_its_pull_recovered():
             assert f["effect"] not in report["final"]["effects"] and "withdrawn" in report["summary"]
 
 
-def test_the_second_best_held_fit_is_refitted_too(monkeypatch):
+def test_a_right_group_ranked_second_on_training_is_refitted(monkeypatch):
     # The held group fits can rank the right group second on the training span
     # (blind run 9's second cable: shaft_static fitted best held, the cable's
     # load_static second). Here the ranking is made wrong on purpose: the held
-    # shaft_static fit is reported as the best fit. The validation span cannot
-    # rescue it (load_static's held fit predicts it worse than shaft_static's):
-    # only refitting the second best fit too finds the cable's pull. The
-    # correction is fitted again on the cable log's catalogue model, as its
-    # diagnosis did.
+    # shaft_static fit is reported as the best fit. Only refitting another
+    # group too (the second best fit; here in float64 load_static also
+    # predicts best, in float32 it predicted worst) finds the cable's pull.
+    # The correction is fitted again on the cable log's catalogue model, as
+    # its diagnosis did (which groups are refitted: test_correction.py).
     _cable()
     (args, kw), *_ = _CORRECTION_CALLS["cable"]
     assert kw.get("start") is None and len(kw.get("groups", D.GROUPS)) == len(D.GROUPS)
@@ -188,7 +188,10 @@ def test_the_second_best_held_fit_is_refitted_too(monkeypatch):
     assert ranked and ranked[0] != "shaft_static", ranked  # the ranking was made wrong
     assert corr["gain"] > 0.3, corr["gain"]
     assert list(corr["groups"]) == ["load_static"], corr["groups"]
-    assert corr["groups"]["load_static"]["ramp"]["slope"] == pytest.approx(-250.0, rel=0.15)
+    static = corr["groups"]["load_static"]  # `describe`'s: the hinge's fields beside the rest
+    assert static.get("side") == "above", {k: v for k, v in static.items() if np.ndim(v) == 0}
+    assert static["knee"] == pytest.approx(0.008, abs=1.5e-3)
+    assert static["slope"] == pytest.approx(-250.0, rel=0.15)
 
 
 def _check(obj, shape, where="report"):
