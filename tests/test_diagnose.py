@@ -165,8 +165,8 @@ def test_a_right_group_ranked_second_on_training_is_refitted(monkeypatch):
     # (blind run 9's second cable: shaft_static fitted best held, the cable's
     # load_static second). Here the ranking is made wrong on purpose: the held
     # shaft_static fit is reported as the best fit. Only refitting another
-    # group too (the second best fit; here in float64 load_static also
-    # predicts best, in float32 it predicted worst) finds the cable's pull.
+    # group too (the second best fit; here, in float64, load_static also
+    # predicts best; in float32 it predicted worst) finds the cable's pull.
     # The correction is fitted again on the cable log's catalogue model, as
     # its diagnosis did (which groups are refitted: test_correction.py).
     _cable()
