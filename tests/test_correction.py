@@ -177,7 +177,8 @@ def test_a_step_the_damping_shortened_does_not_end_the_fit():
     # thousandth and gains 0.07 %, under rtol. Counting that as settled (cable
     # 1 of blind run 13) left the fit at its start.
     f = lambda z: np.array([z[0] - 1.0, 3.0 * (np.exp(2.0 * z[1]) - 1.0)])  # noqa: E731
-    z, ssq, steps = _lm(f, [0.0, -5.0], max_iter=6, rtol=1e-3)
+    with np.errstate(over="ignore"):  # the undamped trial steps overflow the exponential
+        z, ssq, steps = _lm(f, [0.0, -5.0], max_iter=6, rtol=1e-3)
     start = float(f(np.array([0.0, -5.0])) @ f(np.array([0.0, -5.0])))
     assert 1.0 - steps[0] / start < 1e-3
     assert len(steps) == 6
