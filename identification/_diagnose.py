@@ -737,13 +737,12 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # that predicts the validation span best where that is a third, are
     # refitted in full (`refit_starts`), window states free too; the lowest
     # training sum of squares is kept. Either ranking can put the right group
-    # second: on
-    # blind run 9's second cable at -O1, shaft_static fitted best held (12196
-    # against 12341; refitted 11955), and load_static, the cable, predicted
-    # best (1.4 %; refitted from its held fit, 4552); on the cable of
-    # tests/test_diagnose.py, in float32 (JAX's default; the command line
-    # fits in float64, and in the tests' float64 it predicts best), load_static
-    # fits best held (4462 against 5683) and predicts worst (-99 %).
+    # second: on blind run 9's second cable at -O1, shaft_static fitted best
+    # held (12196 against 12341; refitted 11955), and load_static, the cable,
+    # predicted best (1.4 %; refitted from its held fit, 4552); on the cable
+    # of tests/test_diagnose.py, in float32 (JAX's default; the command line
+    # fits in float64, and in the tests' float64 it predicts best),
+    # load_static fits best held (4462 against 5683) and predicts worst (-99 %).
     # The best from the held fit's solution and from zero weights (on a cable
     # of blind run 10 the held fit's shape, 0.03 N/mm above 13.9 mm where 0.29
     # N/mm above 12.3 mm was true, trapped the refit at a 7 % gain, and from

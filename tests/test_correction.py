@@ -172,10 +172,10 @@ def _lm(f, z0, **kw):
 
 
 def test_a_step_the_damping_shortened_does_not_end_the_fit():
-    # The exponential's Gauss-Newton step from deep in its flat tail overshoots
-    # by e^10: the first step that lowers the sum of squares is damped to a
-    # thousandth and gains 0.07 %, under rtol. Counting that as settled (cable
-    # 1 of blind run 13) left the fit at its start.
+    # From deep in the exponential's flat tail the Gauss-Newton step is some
+    # e^10 / 2 long: the first step that lowers the sum of squares is taken at
+    # lam = 1e4 (the eighth try) and gains 0.07 %, under rtol. Counting that as
+    # settled (cable 1 of blind run 13) left the fit at its start.
     f = lambda z: np.array([z[0] - 1.0, 3.0 * (np.exp(2.0 * z[1]) - 1.0)])  # noqa: E731
     with np.errstate(over="ignore"):  # the undamped trial steps overflow the exponential
         z, ssq, steps = _lm(f, [0.0, -5.0], max_iter=6, rtol=1e-3)

@@ -36,8 +36,6 @@ RIGS = {"nonlinear_stiffness": RigConfig(spring_k_n_per_m=4000.0, spring_free_x_
 SIZE_REL = {"nonlinear_stiffness": 0.95}
 _CACHE = {}
 _LOGS = {}
-
-
 _CORRECTION_CALLS = {}
 
 
