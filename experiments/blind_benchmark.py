@@ -91,6 +91,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         **oracle(log, truth_doc, kind, base, cfg),
         "mismatch": rep["mismatch"][:2],
         "wall_s": wall,
+        "timing_s": rep["timing_s"],
         "summary": rep["summary"],
     }
     if "correction" in rep:

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._fit import Problem, chunk_settled, jacobian, lm_init, lm_steps, residuals
+from ._fit import Problem, check_columns, chunk_settled, jacobian, lm_init, lm_steps, residuals
 
 
 def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dict[str, bool]) -> dict[str, float]:
@@ -25,6 +25,7 @@ def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dic
     n_data = int(np.prod(problem.weight.shape))
     W = problem.weight.shape[0]
     r = np.asarray(residuals(y, problem))[:n_data]
+    check_columns(problem)
     jac = jacobian(y, problem)
     active = np.asarray(problem.mask) > 0
     A = np.concatenate([np.asarray(jac[0])[:n_data][:, active], np.asarray(jac[1])[:n_data].reshape(n_data, -1)], 1)
@@ -111,6 +112,7 @@ def fit_masks(
     extend: seven times fewer columns in each Jacobian), in chunks that carry the
     solver's state, until no candidate's sum of squares improves by more than
     `rtol` over a chunk."""
+    check_columns(problem, masks)
     masks = jnp.asarray(masks)
     problem = eqx.tree_at(lambda q: q.nu_fixed, problem, nu)
     y = (z0s, None)  # nuisances held: problem.nu_fixed

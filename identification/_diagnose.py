@@ -143,13 +143,28 @@ def _series(train: Problem, starts_t, y, val: Problem, starts_v, z_val, n: int):
     return e
 
 
-def _problems(models, datas, free, values, options, n_train, n, mask, sigma):
+def _most_active(free, extra: int = 0) -> int:
+    """The most parameters a diagnosis makes active among `free` at once (the
+    Jacobian's columns, `Problem.columns`): the baseline's, the two effects with
+    the most (forward selection stops at two), and `extra` (a correction group)."""
+    most = sorted(len(EFFECTS[e].internal) for e in EFFECTS)[-2:]
+    return sum(n in BASELINE_FREE for n in free) + sum(most) + extra
+
+
+def _problems(models, datas, free, values, options, n_train, n, mask, sigma, columns=None):
     """Training and validation problems (and their window starts); the validation
     span is predicted from the data's states (no nuisances) and weighted with the
     training fit's noise levels (the training span too)."""
-    train, win_t = build_problem(models, datas, free, values, options, [(0, n_train)], mask)
+    train, win_t = build_problem(models, datas, free, values, options, [(0, n_train)], mask, columns=columns)
     val, win_v = build_problem(
-        models, datas, free, values, dataclasses.replace(options, nuisances=False), [(n_train, n)], mask
+        models,
+        datas,
+        free,
+        values,
+        dataclasses.replace(options, nuisances=False),
+        [(n_train, n)],
+        mask,
+        columns=columns,
     )
     weigh = lambda q: eqx.tree_at(  # noqa: E731
         lambda p: p.weight, q, jnp.where(q.weight > 0, 1.0 / jnp.asarray(sigma[0], q.weight.dtype), 0.0)
@@ -239,17 +254,18 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     # The later stages' problems have these shapes already: compile them while
     # the baseline is fitted (see _ahead.py).
     sigma0 = np.stack([d.sigma for d in datas])
-    train0, _, val0, _ = _problems(models, datas, free, values0, opts, n_train, n, mask0, sigma0)
+    cols = _most_active(free)
+    train0, _, val0, _ = _problems(models, datas, free, values0, opts, n_train, n, mask0, sigma0, cols)
     corr0 = correction_problems(log, free, values0, (), opts, n_train, n, sigma0) if allow_correction else None
     y0 = initial_point(train0, values0)
     schedule(ahead, train0, val0, y0, len(effects), SCREEN_RTOL, SCREEN_CHUNK, corr0, (opts.rtol, opts.atol))
 
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
-    base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0)
+    base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0, columns=cols)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
     ahead.wait("outputs")
-    train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma)
+    train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma, cols)
 
     def loc(y, effects=()):
         m = jnp.asarray(_mask(train.free, effects))
@@ -551,6 +567,7 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
         [(0, n_train)],
         label=f"refit {'+'.join(effects)}",
         mask=mask,
+        columns=train.columns,
     )
     return _stage(effects, train, val, mask, res.solution[0], res.solution[1])
 
@@ -693,7 +710,10 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
     values = {**values, **held, **{w: 0.0 for w in wn}}
     mask = np.concatenate([_mask(free, accepted), np.ones(len(wn))])
     prior = np.concatenate([np.zeros(len(free)), np.full(len(wn), 0.5)])
-    train, st_t, val, st_v = _problems(models, datas, free_c, values, opts, n_train, n, mask, sigma)
+    group = max(lib.size(g) for g in GROUPS)
+    train, st_t, val, st_v = _problems(
+        models, datas, free_c, values, opts, n_train, n, mask, sigma, _most_active(free, group)
+    )
     train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
     z0 = initial_point(train, values)[0]
     quanta = np.stack([d.quanta for d in datas])

@@ -75,6 +75,9 @@ class Problem(eqx.Module):
     nuis_idx: tuple[int, ...] = eqx.field(static=True)
     nuis_scale: tuple[float, ...] = eqx.field(static=True)
     substeps: int = eqx.field(static=True)
+    # At most this many entries of `mask` are ever 1 (None: all may be): the
+    # Jacobian then takes this many columns of z, not one per free parameter.
+    columns: int | None = eqx.field(static=True, default=None)
 
 
 def _to_value(z, coord):
@@ -157,22 +160,49 @@ def _columns(y, problem: Problem):
     column per global parameter, and one per nuisance coordinate n taken in every
     window at once. Window w's nuisances move only window w's rows, so that
     column's rows of window w are d r_w / d nu[w, n]: F + N tangents instead of
-    F + W N (a 2 s window over 42 s: 21 windows, 4 nuisances each)."""
+    F + W N (a 2 s window over 42 s: 21 windows, 4 nuisances each).
+
+    A held parameter's column is zero (`values_of` takes its fixed value), so
+    with `problem.columns` = K only the active ones are taken: K tangents
+    e_idx, idx the first K indices where the mask is 1 (padded with F, whose
+    one-hot row is zero), scattered back by J = C E (C: rows x K, E: K x F).
+    A mask with more than K active entries is refused on the host
+    (`check_columns`); traced, it gives a NaN Jacobian, never a wrong one (not
+    `eqx.error_if`: its host callback keeps XLA's persistent cache from storing
+    the program, and every process would compile the fits again)."""
     z, nu = y
     F = z.shape[0]
+    K = F if problem.columns is None else min(problem.columns, F)
+    if K < F:
+        on = problem.mask > 0
+        basis = jax.nn.one_hot(jnp.nonzero(on, size=K, fill_value=F)[0], F, dtype=z.dtype)
+        basis = jnp.where(jnp.sum(on) > K, jnp.nan, basis)
+    else:
+        basis = jnp.eye(F, dtype=z.dtype)
     if nu is None:
-        tz, tnu = jnp.eye(F, dtype=z.dtype), None
+        tz, tnu = basis, None
     else:
         W, N = nu.shape
-        tz = jnp.concatenate([jnp.eye(F, dtype=z.dtype), jnp.zeros((N, F), z.dtype)])
+        tz = jnp.concatenate([basis, jnp.zeros((N, F), z.dtype)])
         every = jnp.broadcast_to(jnp.eye(N, dtype=nu.dtype)[:, None, :], (N, W, N))
-        tnu = jnp.concatenate([jnp.zeros((F, W, N), nu.dtype), every])
+        tnu = jnp.concatenate([jnp.zeros((K, W, N), nu.dtype), every])
 
     def column(dz, dnu):
         return jax.jvp(lambda yy: residuals(yy, problem), (y,), ((dz, dnu),))
 
     r, cols = jax.vmap(column, out_axes=(None, 0))(tz, tnu)
-    return r, cols[:F].T, cols[F:]
+    Jz = cols[:K].T if K == F else cols[:K].T @ basis
+    return r, Jz, cols[K:]
+
+
+def check_columns(problem: Problem, masks=None) -> None:
+    """Refuse (ValueError) a mask, or any row of `masks` (default: the problem's
+    own), that makes more parameters active than `problem.columns`."""
+    if problem.columns is None:
+        return
+    most = int(np.max(np.sum(np.atleast_2d(np.asarray(problem.mask if masks is None else masks)) > 0, axis=-1)))
+    if most > problem.columns:
+        raise ValueError(f"{most} parameters active in a mask, more than Problem.columns = {problem.columns}")
 
 
 @eqx.filter_custom_jvp
@@ -270,6 +300,7 @@ def _minimise(problem: Problem, y, options: FitOptions, progress: Progress):
     terminates or a chunk settles (`chunk_settled`; optimistix's own test also
     asks every coordinate to settle, which flat directions, such as an
     unidentifiable L_a, never do)."""
+    check_columns(problem)
     ssq = float(_sum_squares(problem, y))
     state = lm_init(problem, y, options.rtol, options.atol)
     steps, ok, stalled = 0, False, 0
@@ -345,7 +376,10 @@ def build_problem(
     spans=None,
     mask=None,
     prior=None,
+    columns: int | None = None,
 ) -> tuple[Problem, Windows]:
+    """The multiple-shooting problem of `datas`; `columns` bounds how many
+    parameters any mask it is given will make active (`Problem.columns`)."""
     if len({d.dt for d in datas}) != 1:
         raise ValueError("logs fitted together must share one sample rate")
     dt = datas[0].dt
@@ -384,6 +418,7 @@ def build_problem(
         nuis_idx=tuple(nuis),
         nuis_scale=tuple(nuis.values()),
         substeps=options.substeps,
+        columns=columns,
     ), win
 
 
@@ -404,16 +439,18 @@ def fit(
     mask=None,
     prior=None,
     y0=None,
+    columns: int | None = None,
 ) -> FitResult:
     """Fit the `free` parameters, shared by all logs, from `start` (physical values;
     parameters not in `start` take their nominal values and, if not free, stay).
     `mask` (0/1 per free parameter) holds some at their start values inside the
     same compiled problem; `prior` adds ridge residuals `prior * z`; `y0` warm-starts
-    from a previous solution `(z, nu)` (then no other start is tried)."""
+    from a previous solution `(z, nu)` (then no other start is tried); `columns`
+    as `build_problem`'s."""
     t0 = time.perf_counter()
     specs = {s.name: s for s in models[0].specs()}
     values = {n: float(start.get(n, specs[n].nominal)) for n in specs}
-    problem, win = build_problem(models, datas, free, values, options, spans, mask, prior)
+    problem, win = build_problem(models, datas, free, values, options, spans, mask, prior, columns)
     candidates = [values]
     if y0 is None and options.equation_error_start:
         guess = {}

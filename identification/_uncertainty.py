@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from ._fit import FitResult, jacobian, residuals
+from ._fit import FitResult, check_columns, jacobian, residuals
 
 
 @dataclasses.dataclass
@@ -83,6 +83,7 @@ def uncertainty(
     sandwich over windows, default) or "gn" (s^2 tau (A^T A)^-1)."""
     problem = result.problem
     y = result.solution
+    check_columns(problem)
     jac = jacobian(y, problem)
     n_data = int(np.prod(problem.weight.shape))
     r = np.asarray(residuals(y, problem))[:n_data]  # the data, without ridge residuals

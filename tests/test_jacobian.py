@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from identification._fit import DEFAULT_OPTIONS, build_problem, initial_point, jacobian, residuals
+from identification._fit import DEFAULT_OPTIONS, build_problem, check_columns, initial_point, jacobian, residuals
 from identification._fit import structured_residuals as structured
 from identification._fitlogs import BASELINE_FREE, models_for, start_values
 from tsa_jax import RigConfig
@@ -86,3 +86,38 @@ def test_derivative_in_the_data_is_refused(point):
     prob, y = point
     with pytest.raises(NotImplementedError, match="differentiable in y only"):
         jax.jvp(lambda u: structured(y, eqx.tree_at(lambda q: q.u, prob, u)), (prob.u,), (jnp.ones_like(prob.u),))
+
+
+def _masked(prob, off, columns):
+    mask = np.ones(len(prob.free))
+    mask[[prob.free.index(n) for n in off]] = 0.0
+    return dataclasses.replace(prob, mask=jnp.asarray(mask), columns=columns)
+
+
+@pytest.mark.parametrize("held_nu", [False, True])
+def test_only_the_active_columns_are_taken_and_the_matrix_is_unchanged(point, held_nu):
+    prob, (z, nu) = point
+    if held_nu:
+        prob, nu = eqx.tree_at(lambda q: q.nu_fixed, prob, nu), None
+    off = ("J", "c_v")
+    full = _masked(prob, off, None)
+    F = len(prob.free)
+    want_z, want_nu = jax.jacfwd(residuals)((z, nu), full)
+    # masked columns are zero by construction (values_of holds them)
+    assert not np.any(want_z[:, [prob.free.index(n) for n in off]])
+    for columns in (F - 2, F - 1):  # exactly the active ones, and one padding tangent
+        got_z, got_nu = jacobian((z, nu), _masked(prob, off, columns))
+        np.testing.assert_allclose(got_z, want_z, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(want_z))))
+        if not held_nu:
+            np.testing.assert_allclose(got_nu, want_nu, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(want_nu))))
+
+
+def test_more_active_parameters_than_columns_is_refused(point):
+    prob, y = point
+    F = len(prob.free)
+    over = _masked(prob, ("J",), F - 2)
+    with pytest.raises(ValueError, match=f"{F - 1} parameters active in a mask, more than Problem.columns = {F - 2}"):
+        check_columns(over)
+    check_columns(over, np.ones((3, F)) * (np.arange(F) < F - 2))  # masks within the bound pass
+    # traced (no host check), the Jacobian is NaN, not a matrix missing a column
+    assert np.all(np.isnan(jacobian(y, over)[0]))
