@@ -368,9 +368,34 @@ def summarise(cases, ss, args, wall, complete):
             "median": float(np.median([c["wall_s"] for c in cases])),
             "max": float(np.max([c["wall_s"] for c in cases])),
         },
+        "where_the_time_goes": _timing(cases),
         "note": "synthetic rigs and logs (tsa_jax.synth); seeds from fresh entropy",
     }
     return results
+
+
+SPEED_TARGET_S = 120.0  # issue 4: a 60 s log diagnosed within this, compile included
+
+
+def _timing(cases) -> dict:
+    """Per group of cases (a learned correction fitted or not): how many, how
+    many within SPEED_TARGET_S, and the median seconds of each stage of the
+    diagnosis (its `timing_s`; a stage a case skipped counts 0)."""
+    out = {}
+    for label, fitted in (("correction_fitted", True), ("no_correction", False)):
+        mine = [c for c in cases if "timing_s" in c and ("correction" in c) == fitted]
+        if not mine:
+            continue
+        stages = list(dict.fromkeys(k for c in mine for k in c["timing_s"]))  # in the order they ran
+        out[label] = {
+            "cases": len(mine),
+            "within_target": sum(c["wall_s"] <= SPEED_TARGET_S for c in mine),
+            "target_s": SPEED_TARGET_S,
+            "median_wall_s": float(np.median([c["wall_s"] for c in mine])),
+            "max_wall_s": float(np.max([c["wall_s"] for c in mine])),
+            "median_stage_s": {k: float(np.median([c["timing_s"].get(k, 0.0) for c in mine])) for k in stages},
+        }
+    return out
 
 
 def _median(cases, key):
@@ -401,6 +426,12 @@ def report(results):
         "median_share_of_oracle_detectable",
     ):
         print(f"{k.replace('_', ' ')}: {results[k]}")
+    for label, t in results.get("where_the_time_goes", {}).items():
+        stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f}" for k, v in t["median_stage_s"].items())
+        print(
+            f"time, {label.replace('_', ' ')}: {t['cases']} cases, {t['within_target']} within {t['target_s']:.0f} s, "
+            f"median {t['median_wall_s']:.0f} s, max {t['max_wall_s']:.0f} s; median s per stage: {stages}"
+        )
     for o in results["off_catalogue"]:
         print(
             f"off-catalogue {o['kind']}: located {o['located']} "
