@@ -12,12 +12,18 @@ columns come from one forward pass of F + N tangents per linearisation point
 and every trial is a matrix product (`identification/_fit.py::_columns`).
 Both run in this one process, after compilation, best of `--repeats`; the two
 solvers' paths are compared as well (same steps, same sums of squares).
-Synthetic rig, not a real one.
+
+Then the structured Jacobian over the active columns only (`Problem.columns`,
+as the diagnosis sets it: a held parameter's column is zero, so only the
+tangents of active ones are taken) against all of them, on that problem and on
+the learned correction's (the catalogue's and all four groups' weights in `z`,
+one group active: load friction, the largest). Synthetic rig, not a real one.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -40,7 +46,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
-from identification._diagnose import EFFECT_PARAMS, _mask, _problems  # noqa: E402
+from identification._correction import GROUPS  # noqa: E402
+from identification._diagnose import EFFECT_PARAMS, _mask, _most_active, _problems, correction_problems  # noqa: E402
 from identification._fit import DEFAULT_OPTIONS, initial_point, residuals, structured_residuals  # noqa: E402
 from identification._fitlogs import BASELINE_FREE, models_for, start_values  # noqa: E402
 from tsa_jax._effects import EFFECTS  # noqa: E402
@@ -91,6 +98,39 @@ def solver(fn):
 t_dense_lm, (yd, ssq_d, steps_d) = best_of(solver(lambda y, q: residuals(y, q)), y0, train)
 t_struct_lm, (ys, ssq_s, steps_s) = best_of(solver(lambda y, q: structured_residuals(y, q)), y0, train)
 ssq0 = float(jnp.sum(residuals(y0, train) ** 2))
+structured_lm = solver(lambda y, q: structured_residuals(y, q))
+
+
+def active_vs_all(problem, y):
+    """Jacobian and LM steps with `problem.columns` against all columns."""
+    every = dataclasses.replace(problem, columns=None)
+    t_all, J_all = best_of(struct_jac, y, every)
+    t_act, J_act = best_of(struct_jac, y, problem)
+    diff = float(jnp.max(jnp.abs(J_all[0] - J_act[0])) / jnp.max(jnp.abs(J_all[0])))
+    t_all_lm, (_, ssq_all, _) = best_of(structured_lm, y, every)
+    t_act_lm, (_, ssq_act, _) = best_of(structured_lm, y, problem)
+    return {
+        "tangents_all": len(problem.free) + N,
+        "tangents_active": problem.columns + N,
+        "jacobian_all_s": t_all,
+        "jacobian_active_s": t_act,
+        "jacobian_speedup": t_all / t_act,
+        "jacobian_max_rel_diff": diff,
+        "lm_all_s": t_all_lm,
+        "lm_active_s": t_act_lm,
+        "lm_speedup": t_all_lm / t_act_lm,
+        "ssq_all": float(ssq_all),
+        "ssq_active": float(ssq_act),
+    }
+
+
+baseline_active = active_vs_all(dataclasses.replace(train, columns=_most_active(free)), y0)
+cp = correction_problems(log, free, values, (), DEFAULT_OPTIONS, n_train, n, sigma)
+group = "load_friction"
+in_group = [w.rstrip("0123456789") == group for w in cp.weights]
+assert group in GROUPS and any(in_group)
+mask_c = jnp.asarray(np.concatenate([cp.mask[:F], np.asarray(in_group, float)]), cp.train.mask.dtype)
+correction_active = active_vs_all(eqx.tree_at(lambda q: q.mask, cp.train, mask_c), (cp.z0, jnp.zeros_like(y0[1])))
 
 out = {
     "log": str(args.log.name),
@@ -112,11 +152,15 @@ out = {
     "ssq_structured": float(ssq_s),
     "steps_dense": int(steps_d),
     "steps_structured": int(steps_s),
+    "active_columns_baseline": baseline_active,
+    "active_columns_correction": {"group": group, "free_params": len(cp.train.free), **correction_active},
     "cpu_cores": os.cpu_count(),
     "machine": platform.machine(),
     "devices": [str(d) for d in jax.devices()],
 }
 for k, v in out.items():
+    if isinstance(v, dict):
+        v = ", ".join(f"{kk} {vv:.4g}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in v.items())
     print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
 args.output.parent.mkdir(parents=True, exist_ok=True)
 args.output.write_text(json.dumps(out, indent=2) + "\n")
