@@ -46,8 +46,14 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
-from identification._correction import GROUPS  # noqa: E402
-from identification._diagnose import EFFECT_PARAMS, _mask, _most_active, _problems, correction_problems  # noqa: E402
+from identification._diagnose import (  # noqa: E402
+    EFFECT_PARAMS,
+    _mask,
+    _most_active,
+    _problems,
+    correction_problems,
+    group_masks,
+)
 from identification._fit import DEFAULT_OPTIONS, initial_point, residuals, structured_residuals  # noqa: E402
 from identification._fitlogs import BASELINE_FREE, models_for, start_values  # noqa: E402
 from tsa_jax._effects import EFFECTS  # noqa: E402
@@ -96,9 +102,9 @@ def solver(fn):
 
 
 t_dense_lm, (yd, ssq_d, steps_d) = best_of(solver(lambda y, q: residuals(y, q)), y0, train)
-t_struct_lm, (ys, ssq_s, steps_s) = best_of(solver(lambda y, q: structured_residuals(y, q)), y0, train)
-ssq0 = float(jnp.sum(residuals(y0, train) ** 2))
 structured_lm = solver(lambda y, q: structured_residuals(y, q))
+t_struct_lm, (ys, ssq_s, steps_s) = best_of(structured_lm, y0, train)
+ssq0 = float(jnp.sum(residuals(y0, train) ** 2))
 
 
 def active_vs_all(problem, y):
@@ -127,9 +133,8 @@ def active_vs_all(problem, y):
 baseline_active = active_vs_all(dataclasses.replace(train, columns=_most_active(free)), y0)
 cp = correction_problems(log, free, values, (), DEFAULT_OPTIONS, n_train, n, sigma)
 group = "load_friction"
-in_group = [w.rstrip("0123456789") == group for w in cp.weights]
-assert group in GROUPS and any(in_group)
-mask_c = jnp.asarray(np.concatenate([cp.mask[:F], np.asarray(in_group, float)]), cp.train.mask.dtype)
+mask_c = jnp.asarray(group_masks(cp, F, (group,))[0], cp.train.mask.dtype)
+assert float(jnp.sum(mask_c[F:])) > 0, group
 correction_active = active_vs_all(eqx.tree_at(lambda q: q.mask, cp.train, mask_c), (cp.z0, jnp.zeros_like(y0[1])))
 
 out = {

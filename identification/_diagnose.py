@@ -720,6 +720,15 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
     return CorrectionProblems(lib, xr, tr, wn, train, st_t, val, st_v, mask, z0, quanta)
 
 
+def group_masks(cp: CorrectionProblems, n_free: int, groups=GROUPS) -> np.ndarray:
+    """One mask per group of `groups` over `cp`'s parameters: the catalogue
+    model's active ones (the first `n_free`) and that group's weights."""
+    group_of = [w.rstrip("0123456789") for w in cp.weights]
+    return np.stack(
+        [np.concatenate([cp.mask[:n_free], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in groups]
+    )
+
+
 def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS, start=None):
     """The learned correction on top of `final` (the model with `accepted`): each
     of `groups` fitted, the best refitted in full. With `start` (a correction's
@@ -730,10 +739,7 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # One candidate per feature group (load or shaft; static or friction-like);
     # the group that predicts the validation span best is the description
     # (which balance, which variables).
-    group_of = [w.rstrip("0123456789") for w in cp.weights]
-    masks = np.stack(
-        [np.concatenate([cp.mask[: len(free)], [1.0 if g == grp else 0.0 for g in group_of]]) for grp in groups]
-    )
+    masks = group_masks(cp, len(free), groups)
     nu0 = final.y[1] if start is None else start[1]
     if start is None:
         zs, ssqs = fit_groups(cp.train, masks, cp.z0, nu0, report=report)
