@@ -17,7 +17,13 @@ Then the structured Jacobian over the active columns only (`Problem.columns`,
 as the diagnosis sets it: a held parameter's column is zero, so only the
 tangents of active ones are taken) against all of them, on that problem and on
 the learned correction's (the catalogue's and all four groups' weights in `z`,
-one group active: load friction, the largest). Synthetic rig, not a real one.
+one group active: load friction, the largest).
+
+Last, the correction's feature library as it is (hats summed by interpolation,
+the bumps' derivative by hand, held centres not differentiated:
+`identification/_correction.py`) against the plain sums of its K hats and
+bumps that JAX differentiates by its own rules, on that problem with its
+weights at a point where every group is nonzero. Synthetic rig, not a real one.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import os
 import platform
 import time
 from pathlib import Path
+from unittest import mock
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 root = Path(__file__).resolve().parent.parent
@@ -46,6 +53,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
+import identification._diagnose as D  # noqa: E402
+from identification._correction import GROUPS, FeatureLibrary, _bumps, _hats  # noqa: E402
 from identification._diagnose import (  # noqa: E402
     EFFECT_PARAMS,
     _mask,
@@ -56,7 +65,7 @@ from identification._diagnose import (  # noqa: E402
 )
 from identification._fit import DEFAULT_OPTIONS, initial_point, residuals, structured_residuals  # noqa: E402
 from identification._fitlogs import BASELINE_FREE, models_for, start_values  # noqa: E402
-from tsa_jax._effects import EFFECTS  # noqa: E402
+from tsa_jax._effects import EFFECTS, OMEGA_EPS, V_EPS  # noqa: E402
 from tsa_jax.logs import read_log  # noqa: E402
 
 
@@ -137,6 +146,50 @@ mask_c = jnp.asarray(group_masks(cp, F, (group,))[0], cp.train.mask.dtype)
 assert float(jnp.sum(mask_c[F:])) > 0, group
 correction_active = active_vs_all(eqx.tree_at(lambda q: q.mask, cp.train, mask_c), (cp.z0, jnp.zeros_like(y0[1])))
 
+
+@dataclasses.dataclass(frozen=True)
+class PlainLibrary(FeatureLibrary):
+    """The same force and torque as the sums of the K hats and bumps."""
+
+    def __call__(self, theta, omega, x, v, w):
+        sizes = [n for _, K in self.bases() for n in (K, 1, K, 1)] + [self.size(g) for g in GROUPS]
+        ends = np.cumsum((0, *sizes))
+        sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = (w[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True))
+        h_x, g_x = jnp.sum(_hats(x, sx, sxw[0]) * a, -1), jnp.sum(_bumps(x, fx, fxw[0]) * b, -1)
+        h_t, g_t = jnp.sum(_hats(theta, st, stw[0]) * c, -1), jnp.sum(_bumps(theta, ft, ftw[0]) * d, -1)
+        return h_x + g_x * jnp.tanh(v / V_EPS), h_t + g_t * jnp.tanh(omega / OMEGA_EPS)
+
+
+def library_vs_plain():
+    """Jacobian and LM steps of the correction's problem, the library as it is
+    against `PlainLibrary` (its own compile: the library is static)."""
+    with mock.patch.object(D, "FeatureLibrary", PlainLibrary):
+        plain = correction_problems(log, free, values, (), DEFAULT_OPTIONS, n_train, n, sigma).train
+    # every weight 0.01 of its scale, so that all four groups act
+    w0 = cp.z0.at[F:].set(0.01)
+    y = (w0, jnp.zeros_like(y0[1]))
+    out = {}
+    for tag, q in (("plain", plain), ("library", cp.train)):
+        q = eqx.tree_at(lambda q: q.mask, q, mask_c)
+        t_j, J = best_of(struct_jac, y, q)
+        t_lm, (_, ssq, _) = best_of(structured_lm, y, q)
+        out[tag] = (t_j, J, t_lm, float(ssq))
+    (tp, Jp, lp, sp), (tl, Jl, ll, sl) = out["plain"], out["library"]
+    return {
+        "jacobian_plain_s": tp,
+        "jacobian_library_s": tl,
+        "jacobian_speedup": tp / tl,
+        "jacobian_max_rel_diff": float(jnp.max(jnp.abs(Jp[0] - Jl[0])) / jnp.max(jnp.abs(Jp[0]))),
+        "lm_plain_s": lp,
+        "lm_library_s": ll,
+        "lm_speedup": lp / ll,
+        "ssq_plain": sp,
+        "ssq_library": sl,
+    }
+
+
+correction_library = library_vs_plain()
+
 out = {
     "log": str(args.log.name),
     "windows": W,
@@ -159,6 +212,7 @@ out = {
     "steps_structured": int(steps_s),
     "active_columns_baseline": baseline_active,
     "active_columns_correction": {"group": group, "free_params": len(cp.train.free), **correction_active},
+    "correction_library": {"group": group, **correction_library},
     "cpu_cores": os.cpu_count(),
     "machine": platform.machine(),
     "devices": [str(d) for d in jax.devices()],

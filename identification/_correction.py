@@ -34,6 +34,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 import tsa_jax as T
 from tsa_jax._effects import OMEGA_EPS, V_EPS
@@ -75,10 +76,13 @@ class FeatureLibrary:
         # stretch near the top of the training range became a friction growing
         # without bound above it (in blind run 10, 13 times the baseline's
         # validation loss on a log whose validation span rose 10 mm higher).
-        h_x, h_t = _hats(x, sx, sxw[0]), _hats(theta, st, stw[0])
-        g_x, g_t = _bumps(x, fx, fxw[0]), _bumps(theta, ft, ftw[0])
-        force = jnp.sum(h_x * a, axis=-1) + jnp.sum(g_x * b, axis=-1) * jnp.tanh(v / V_EPS)
-        torque = jnp.sum(h_t * c, axis=-1) + jnp.sum(g_t * d, axis=-1) * jnp.tanh(omega / OMEGA_EPS)
+        # Centres and widths are held (no fit frees them), but they reach the
+        # simulation in one weight vector with the fitted a-d, so their tangents
+        # are dense zeros: dropped here, they cost nothing in the Jacobian's
+        # forward pass (the library took 70 % of it, bench_jacobian.py).
+        sx, sxw, st, stw, fx, fxw, ft, ftw = map(jax.lax.stop_gradient, (sx, sxw, st, stw, fx, fxw, ft, ftw))
+        force = _spline(x, sx, sxw[0], a) + _bump_sum(x, fx, fxw[0], b) * jnp.tanh(v / V_EPS)
+        torque = _spline(theta, st, stw[0], c) + _bump_sum(theta, ft, ftw[0], d) * jnp.tanh(omega / OMEGA_EPS)
         return force, torque
 
     def size(self, group: str) -> int:
@@ -107,6 +111,49 @@ def _hats(s, centres, width):
     down = jnp.where(k == 0, 1.0 - u, jnp.where(k == 1, 1.0 + u, 0.0))
     inside = jnp.maximum(1.0 - jnp.abs(u), 0.0)
     return jnp.where(s > centres[-1], up, jnp.where(s < centres[0], down, inside))
+
+
+def _spline(s, centres, width, coef):
+    """sum_k h_k(s) coef_k for the hats of `_hats` (centres spaced by `width`),
+    as the linear interpolation it is: coef_i + (u - i)(coef_i+1 - coef_i),
+    u = (s - c_0) / width, i = floor(u) clipped to [0, K - 2] (so beyond the
+    outer centres the outer segment goes on). Two weights gathered instead of K
+    hats built and summed."""
+    K = centres.shape[-1]
+    u = (jnp.asarray(s) - centres[0]) / width
+    i = jax.lax.stop_gradient(jnp.clip(jnp.floor(u), 0, K - 2))
+    k = i.astype(jnp.int32)
+    lo = coef[k]
+    return lo + (u - i) * (coef[k + 1] - lo)
+
+
+@jax.custom_jvp
+def _bump_sum(s, centres, width, coef):
+    """sum_k g_k(s) coef_k for the bumps of `_bumps`. Its derivative is taken by
+    hand: d/ds is one number per sample, formed once, and the weights' tangents
+    meet the bumps in one product, where JAX's own rule would push every tangent
+    through each of the K bumps."""
+    return jnp.sum(_bumps(s, centres, width) * coef, axis=-1)
+
+
+def _bump_sum_jvp(primals, tangents):
+    s, centres, width, coef = primals
+    ds, dc, dw, dcoef = tangents
+    if not (isinstance(dc, SymbolicZero) and isinstance(dw, SymbolicZero)):  # moving centres: JAX's rule
+        pairs = zip(primals, tangents, strict=True)
+        dense = tuple(jnp.zeros_like(p) if isinstance(t, SymbolicZero) else t for p, t in pairs)
+        return jax.jvp(lambda *a: jnp.sum(_bumps(*a[:3]) * a[3], axis=-1), primals, dense)
+    g, dg = jax.jvp(lambda q: _bumps(q, centres, width), (s,), (jnp.ones_like(s),))
+    out = jnp.sum(g * coef, axis=-1)
+    tangent = jnp.zeros_like(out)
+    if not isinstance(ds, SymbolicZero):
+        tangent = tangent + jnp.sum(dg * coef, axis=-1) * ds
+    if not isinstance(dcoef, SymbolicZero):
+        tangent = tangent + g @ dcoef
+    return out, tangent
+
+
+_bump_sum.defjvp(_bump_sum_jvp, symbolic_zeros=True)
 
 
 def _bumps(s, centres, width):

@@ -151,6 +151,73 @@ def test_the_held_centres_are_spaced_by_the_width_so_the_force_interpolates_its_
     np.testing.assert_allclose(f, a, rtol=1e-9, atol=1e-12)
 
 
+def _plain(lib, theta, omega, x, v, w):
+    """The library's force and torque as its docstring writes them, built from
+    the K hats and bumps and differentiated by JAX's own rules."""
+    from identification._correction import _bumps, _hats
+
+    n = {name: k for k, name in enumerate(lib.names())}
+    take = lambda prefix, K: w[n[f"{prefix}0"] : n[f"{prefix}0"] + K]  # noqa: E731
+    Ks, Kf = lib.n_static, lib.n_friction
+    h_x = _hats(x, take("cx", Ks), w[n["wx"]]) @ take("load_static", Ks)
+    g_x = _bumps(x, take("fcx", Kf), w[n["fwx"]]) @ take("load_friction", Kf)
+    h_t = _hats(theta, take("ct", Ks), w[n["wt"]]) @ take("shaft_static", Ks)
+    g_t = _bumps(theta, take("fct", Kf), w[n["fwt"]]) @ take("shaft_friction", Kf)
+    return h_x + g_x * jnp.tanh(v / V_EPS), h_t + g_t * jnp.tanh(omega / OMEGA_EPS)
+
+
+@pytest.mark.parametrize("x", [0.0031, 0.0093, 0.0177, 0.026])
+def test_the_library_derivatives_match_the_plain_sums_and_central_differences(x):
+    """The force and torque (interpolated hats, bumps with a hand-written
+    derivative) and their derivatives in the state and in all four groups'
+    weights, forward and reverse, against the hats and bumps summed and
+    differentiated by JAX, and the state derivatives against central
+    differences, in float64; below, inside and above the centres."""
+    lib = FeatureLibrary()
+    rng = np.random.default_rng(11)
+    grids = _grids(lib, (0.004, 0.02), (10.0, 100.0))
+    weights = {name: rng.normal() for name in lib.names() if name not in grids}
+    w = _weights(lib, {**grids, **weights})
+    state = jnp.array([37.3, 0.8, x, -0.004])  # theta, omega, x, v: every tanh off its flat ends
+
+    def both(q, w):
+        return jnp.stack(lib(*q, w))
+
+    def plain(q, w):
+        return jnp.stack(_plain(lib, *q, w))
+
+    np.testing.assert_allclose(both(state, w), plain(state, w), rtol=1e-12, atol=1e-14)
+    wanted = np.array([name in weights for name in lib.names()])
+    for jac in (jax.jacfwd, jax.jacrev):
+        dq, dw = jac(both, argnums=(0, 1))(state, w)
+        rq, rw = jac(plain, argnums=(0, 1))(state, w)
+        np.testing.assert_allclose(dq, rq, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(dw[:, wanted], rw[:, wanted], rtol=1e-10, atol=1e-12)
+    h = np.array([1e-4, 1e-4, 1e-7, 1e-7])
+    fd = np.stack(
+        [(both(state + h[k] * np.eye(4)[k], w) - both(state - h[k] * np.eye(4)[k], w)) / (2 * h[k]) for k in range(4)],
+        axis=1,
+    )
+    np.testing.assert_allclose(jax.jacfwd(both)(state, w), fd, rtol=1e-6, atol=1e-9)
+
+
+def test_the_bump_sum_with_moving_centres_takes_the_full_derivative():
+    """`_bump_sum`'s own rule is for held centres; where their tangents are not
+    zero it falls back to JAX's, and agrees with the plain sum in every argument."""
+    from identification._correction import _bump_sum, _bumps
+
+    c = jnp.linspace(0.0, 1.0, 6)
+    coef = jnp.asarray(np.random.default_rng(2).normal(size=6))
+    args = (jnp.float64(0.37), c, jnp.float64(0.2), coef)
+    plain = lambda s, c, wd, a: jnp.sum(_bumps(s, c, wd) * a)  # noqa: E731
+    for got, want in zip(
+        jax.jacfwd(_bump_sum, argnums=(0, 1, 2, 3))(*args),
+        jax.jacfwd(plain, argnums=(0, 1, 2, 3))(*args),
+        strict=True,
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+
+
 def _lm(f, z0, **kw):
     """`levenberg_marquardt` on `f` from `z0`, the Jacobian by central
     differences; returns the point, its sum of squares and the steps' sums."""
