@@ -364,9 +364,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["correction_s"] = time.perf_counter() - t4
     if final_corr and accepted:
         t5 = time.perf_counter()
-        kept, final_corr = _withdraw(
-            log, accepted, stages, final_corr, findings, free, opts, n_train, n, base.sigma, say
-        )
+        kept, final_corr = _withdraw(accepted, stages, final_corr, findings, opts, say)
         if kept != accepted:  # restate the correction's gain over what it now sits on, refitted alike
             accepted = kept
             stages[accepted] = _against_refit(final_corr, stages[accepted], accepted, train, val, findings, opts, say)
@@ -442,11 +440,11 @@ REPRESENTS = {
 }
 
 
-def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sigma, say):
+def _withdraw(accepted, stages, corr, findings, opts, say):
     """Backward elimination once the learned correction is in: a catalogue effect
     that adds less than SECOND_REL to the validation loss on top of it is
-    withdrawn (its finding says so), and the correction refitted without it;
-    effects the correction's group could represent (REPRESENTS) are not tested.
+    withdrawn (its finding says so), and the correction refitted without it
+    (`_without`); effects the correction's group could represent (REPRESENTS) are not tested.
     Without this, the catalogue stage's take on part of an unlisted mechanism
     stayed in the diagnosis: on each of the four cables of blind runs 6 and 7,
     radius growth, asymmetric friction or the stiffening was named first."""
@@ -459,11 +457,7 @@ def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sig
         for e in testable:
             rest = tuple(a for a in accepted if a != e)
             say(f"withdraw {e}? refitting the correction without it")
-            # from the correction's own solution, the effect switched off
-            start = (corr["z"], corr["nu"], sorted(_own((e,))))
-            trials[e] = _fit_correction(
-                log, rest, stages[rest], free, opts, n_train, n, sigma, say, groups=(group,), start=start
-            )
+            trials[e] = _without(corr, e, stages[rest], opts)
         adds = {k: _gain(t["val"], corr["val"]) for k, t in trials.items()}
         for f in findings:
             if f["effect"] in adds and f["accepted"]:
@@ -482,6 +476,53 @@ def _withdraw(log, accepted, stages, corr, findings, free, opts, n_train, n, sig
                     f"{100 * (trials[e]['val']['val_loss'] / old['val']['val_loss'] - 1):+.2f} %",
                 )
     return accepted, corr
+
+
+def _without(corr: dict, effect: str, rest: Stage, opts) -> dict:
+    """The correction `corr` refitted with `effect` switched off (its parameters
+    held at their values in `rest`, the catalogue model without it): on the
+    correction's own reweighted problem, from its solution, CORRECTION_STEPS
+    steps. Returned as `_fit_correction` returns a correction, on `rest`. Blind
+    runs 12-14 refitted it first on the catalogue model's noise levels, then
+    reweighted and refitted again, as the correction itself is fitted: twice
+    the steps (on blind run 12's first cable, 52 s of its 155), for a test that
+    only compares the two on the validation span."""
+    names = _own((effect,))
+    train, val = corr["train"], corr["val_problem"]
+    off = {k: jnp.asarray(rest.values[k], train.fixed[k].dtype) for k in names}
+    mask = np.array([0.0 if k in names else m for k, m in zip(train.free, corr["mask"], strict=True)])
+    train, val = (eqx.tree_at(lambda q: q.fixed, p, {**p.fixed, **off}) for p in (train, val))
+    # in coordinates, not through the values: a log-scaled parameter driven to
+    # 0.0 (c_v once, in blind run 8) has no coordinate to return to
+    z = jnp.asarray(corr["z"])
+    for k in names:
+        i = train.free.index(k)
+        z = z.at[i].set(_to_coord(float(rest.values[k]), train.coords[i]))
+    p, y, _ = _full_refit(train, mask, (z, corr["nu"]), opts, f"without {effect}", f"the correction without {effect}")
+    values = {k: float(v) for k, v in values_of(p, y[0]).items()}
+    group = next(iter(corr["groups"]))
+    got = _validation(val, y[0], mask)
+    held = {k: float(v) for k, v in train.fixed.items()}
+    described = describe(FeatureLibrary(), values, corr["x_range"], corr["theta_range"])[group]
+    return {
+        "val": got,
+        "gain": _gain(rest.val, got),
+        "groups": {group: described},
+        "values": values,
+        "x_range": corr["x_range"],
+        "theta_range": corr["theta_range"],
+        "accepted": False,
+        "mask": mask,
+        "train": p,
+        "val_problem": val,
+        "z": y[0],
+        "nu": y[1],
+        "group_gains": {group: _gain(rest.val, got)},
+        "effects": rest.effects,
+        "starts": corr["starts"],
+        # the catalogue model without the effect, weights zero (`_refit_without_weights`)
+        "z0": initial_point(train, {**held, **rest.values, **{w: 0.0 for w in train.free if w not in rest.values}})[0],
+    }
 
 
 def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say) -> Stage:
@@ -729,28 +770,17 @@ def group_masks(cp: CorrectionProblems, n_free: int, groups=GROUPS) -> np.ndarra
     )
 
 
-def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS, start=None):
+def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS):
     """The learned correction on top of `final` (the model with `accepted`): each
-    of `groups` fitted, the best refitted in full. With `start` (a correction's
-    solution `z`, its windows' nuisances, and the names to switch off there) and
-    one group, only the full refit, from there."""
+    of `groups` fitted, the best refitted in full."""
     cp = correction_problems(log, free, final.values, accepted, opts, n_train, n, sigma)
     report = lambda g, it, q: say(f"correction {groups[g]}: step {it}, sum of squares {q:.6g}")  # noqa: E731
     # One candidate per feature group (load or shaft; static or friction-like);
     # the group that predicts the validation span best is the description
     # (which balance, which variables).
     masks = group_masks(cp, len(free), groups)
-    nu0 = final.y[1] if start is None else start[1]
-    if start is None:
-        zs, ssqs = fit_groups(cp.train, masks, cp.z0, nu0, report=report)
-    else:
-        # in coordinates, not through the values: a log-scaled parameter driven
-        # to 0.0 (c_v once, in blind run 8) has no coordinate to return to
-        z = jnp.asarray(start[0])
-        for name in start[2]:
-            k = cp.train.free.index(name)
-            z = z.at[k].set(_to_coord(float(cp.train.fixed[name]), cp.train.coords[k]))
-        zs, ssqs = z[None], np.zeros(1)
+    nu0 = final.y[1]
+    zs, ssqs = fit_groups(cp.train, masks, cp.z0, nu0, report=report)
     vals_g = [_validation(cp.val, zs[k], masks[k]) for k in range(len(groups))]
     gains = [_gain(final.val, v_) for v_ in vals_g]
     # The groups were fitted with the windows' initial states held where the
@@ -773,10 +803,7 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # of blind run 10 the held fit's shape, 0.03 N/mm above 13.9 mm where 0.29
     # N/mm above 12.3 mm was true, trapped the refit at a 7 % gain, and from
     # zero it found the cable, 95 %); the others from their held fits.
-    if start is None:
-        tries = [(k, tag, cp.z0 if tag else zs[k]) for k, tag in refit_starts(ssqs, gains)]
-    else:
-        tries = [(0, "", zs[0])]
+    tries = [(k, tag, cp.z0 if tag else zs[k]) for k, tag in refit_starts(ssqs, gains)]
     refits = []
     for g, tag, z in tries:
         what = f"the correction ({groups[g]}{tag})"

@@ -267,3 +267,71 @@ def test_friction_that_pushes_the_load_is_not_accepted():
     assert not _moved({"f_c": 0.3, "f_asym": 0.5}, "asymmetric_friction")  # f_down = -0.2 N
     assert not _moved({"f_c": 0.3, "f_asym": -0.4}, "asymmetric_friction")  # f_up = -0.1 N
     assert not _moved({"f_c": 0.3, "f_asym": 1e-6}, "asymmetric_friction")  # too small to count
+
+
+def test_dropping_an_effect_under_the_correction_refits_the_correction_without_it(monkeypatch):
+    """The withdrawal trial (`_without`) refits the correction's own problem
+    with the effect's parameters held at the catalogue model's values without
+    it: here the refit is stopped at its start, so what it is handed and what
+    it returns can be checked against the problems `correction_problems`
+    builds afresh for the model without the effect."""
+    import dataclasses
+
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from identification._fit import DEFAULT_OPTIONS
+    from identification._fitlogs import BASELINE_FREE, models_for, start_values
+    from tsa_jax._effects import EFFECTS
+
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=21))
+    models, datas = models_for([log], tuple(EFFECTS))
+    values0 = start_values([log])
+    held = models[0].unresolved(values0, log.dt)
+    free = tuple(n for n in BASELINE_FREE if n not in held) + D.EFFECT_PARAMS
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
+    n, n_train = len(log), int(round(0.7 * len(log)))
+    sigma = np.stack([d.sigma for d in datas])
+    effect = ("asymmetric_friction",)
+    with_e = D.correction_problems(log, free, {**values0, "f_asym": 0.3}, effect, opts, n_train, n, sigma)
+    without = D.correction_problems(log, free, values0, (), opts, n_train, n, sigma)
+    mask = D.group_masks(with_e, len(free), ("load_static",))[0]
+    k_asym = with_e.train.free.index("f_asym")
+    assert mask[k_asym] == 1.0
+    weights = [k for k, name in enumerate(with_e.train.free) if name.startswith("load_static")]
+    z = with_e.z0.at[jnp.asarray(weights)].set(jnp.linspace(-2.0, 3.0, len(weights)))
+    # the correction's problem was reweighted: its weights are not the catalogue model's
+    train = eqx.tree_at(lambda q: q.weight, with_e.train, 1.7 * with_e.train.weight)
+    nu = jnp.full((with_e.train.u.shape[0], len(with_e.train.nuis_idx)), 0.01)
+    corr = {
+        "train": train,
+        "val_problem": with_e.val,
+        "mask": mask,
+        "z": z,
+        "nu": nu,
+        "groups": {"load_static": {}},
+        "x_range": with_e.x_range,
+        "theta_range": with_e.theta_range,
+        "starts": (with_e.starts_t, with_e.starts_v),
+    }
+    rest = D.Stage((), None, dict(values0), {"val_loss": 2.0})
+    handed = []
+
+    def stopped(problem, mask, y0, opts, label, what):
+        handed.append((problem, np.asarray(mask), y0))
+        return eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask)), y0, 0.0
+
+    monkeypatch.setattr(D, "_full_refit", stopped)
+    out = D._without(corr, "asymmetric_friction", rest, opts)
+    ((problem, m, (z_start, nu_start)),) = handed
+    np.testing.assert_array_equal(m, np.where(np.arange(mask.size) == k_asym, 0.0, mask))
+    np.testing.assert_array_equal(np.asarray(problem.weight), np.asarray(train.weight))  # its own weighting
+    np.testing.assert_array_equal(np.asarray(nu_start), np.asarray(nu))
+    assert float(problem.fixed["f_asym"]) == values0["f_asym"] == out["values"]["f_asym"]
+    # away from the effect's coordinate it starts where the correction ended
+    np.testing.assert_array_equal(np.delete(np.asarray(z_start), k_asym), np.delete(np.asarray(z), k_asym))
+    want = D._validation(without.val, z_start, m)["val_loss"]
+    assert out["val"]["val_loss"] == pytest.approx(want, rel=1e-12)
+    assert out["gain"] == pytest.approx(1.0 - want / 2.0, rel=1e-12)
+    assert out["effects"] == () and list(out["groups"]) == ["load_static"]
+    np.testing.assert_allclose(np.asarray(out["z0"]), np.asarray(without.z0), rtol=1e-12, atol=1e-12)
