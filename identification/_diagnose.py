@@ -531,32 +531,49 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
     free, CORRECTION_STEPS steps from the catalogue solution), so that a better
     optimum of the same model is not taken for a mechanism: on one log of blind
     run 9 (a true 9.8 mN m of motor friction fitted at 7.2 mN m), that refit
-    alone gained 44 % of the 54 % the correction claimed. Where it predicts
-    better and keeps every accepted effect physical (`_moved`), it becomes the
-    catalogue model (the findings' parameters follow) and is returned; the
-    correction's gains are restated over it. Without effects, the baseline
-    stays the report's baseline and only the reference changes."""
+    alone gained 44 % of the 54 % the correction claimed. The correction's own
+    catalogue parameters with its weights zeroed are a second such model: on a
+    dead band of blind run 15, whose baseline sat in a wrong optimum, the refit
+    stayed there (0.104) while the correction's fit left it, and 0.013 N of
+    guide friction was credited with 99.6 %. Where the better of the two
+    predicts better than `final` and keeps every accepted effect physical
+    (`_moved`), it becomes the catalogue model (the findings' parameters
+    follow) and is returned; the correction's gains are restated over it.
+    Without effects, the baseline stays the report's baseline and only the
+    reference changes."""
     refit = _refit_without_weights(corr, final, tuple(accepted), train, val, opts, say)
-    physical = all(_moved(refit.values, e) for e in accepted)
-    adopted = physical and refit.val["val_loss"] < final.val["val_loss"]
+    zeroed = _weights_zeroed(corr, tuple(accepted), train, val)
+    say(f"the correction's fit, its weights zeroed: {100 * _gain(final.val, zeroed.val):+.1f} %")
+    physical = [s for s in (refit, zeroed) if all(_moved(s.values, e) for e in accepted)]
+    best = min(physical, key=lambda s: s.val["val_loss"]) if physical else refit
+    adopted = bool(physical) and best.val["val_loss"] < final.val["val_loss"]
     corr["reference"] = {
-        "val_loss": refit.val["val_loss"],
-        "improvement": _gain(final.val, refit.val),
-        "physical": physical,
+        "val_loss": best.val["val_loss"],
+        "improvement": _gain(final.val, best.val),
+        "physical": bool(physical),
         "adopted": adopted,
+        "source": "catalogue refit" if best is refit else "correction fit, weights zeroed",
     }
     if not adopted:
         return final
-    scale = final.val["val_loss"] / refit.val["val_loss"]
+    scale = final.val["val_loss"] / best.val["val_loss"]
     corr["group_gains"] = {g: 1 - (1 - v) * scale for g, v in corr["group_gains"].items()}
-    corr["gain"] = _gain(refit.val, corr["val"])
+    corr["gain"] = _gain(best.val, corr["val"])
     if not accepted:
         return final
     for f in findings:
         if f["accepted"]:
             f["params_first_fit"] = f["params"]
-            f["params"] = effect_to_public(f["effect"], refit.values)
-    return refit
+            f["params"] = effect_to_public(f["effect"], best.values)
+    return best
+
+
+def _weights_zeroed(corr, effects, train, val) -> Stage:
+    """The catalogue model with `effects` at the parameters the correction's fit
+    left it, its weights zeroed (the correction's window states)."""
+    p = eqx.tree_at(lambda q: q.mask, corr["train"], jnp.asarray(corr["mask"]))
+    vals = {k: float(v) for k, v in values_of(p, corr["z"]).items()}
+    return _stage(effects, train, val, _mask(train.free, effects), initial_point(train, vals)[0], corr["nu"])
 
 
 def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -> Stage:
@@ -1060,6 +1077,13 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
             f"No catalogue effect explains the rest; a learned correction inside the physics does: {words} "
             f"(suggests: {', '.join(correction_summary(correction)[1]['mechanism'])}). It cuts the "
             f"validation loss by {100 * correction['gain']:.0f} %."
+        )
+    ref = (correction or {}).get("reference", {})
+    if ref.get("adopted") and not final_corr:
+        parts.append(
+            "Refitted with the training windows' initial states free (as a learned correction is fitted), "
+            f"the catalogue model finds a better optimum, {100 * ref['improvement']:.0f} % lower in validation "
+            "loss: that is the final fit, and no learned correction adds to it."
         )
     if not accepted and not final_corr:
         best = max(findings, key=lambda f: f["improvement"]) if findings else None

@@ -72,7 +72,7 @@ def _regions(states: dict, v_eps: float = 2e-3, w_eps: float = 1.0):
             out.append(
                 (
                     var,
-                    f"{words} {k * edges[j]:.3g}-{k * edges[j + 1]:.3g} {unit} ({part} third)",
+                    f"{words} {_span(k * edges[j], k * edges[j + 1], unit)} ({part} third)",
                     m,
                     {var: [float(edges[j]), float(edges[j + 1])]},
                 )
@@ -89,7 +89,7 @@ def _regions(states: dict, v_eps: float = 2e-3, w_eps: float = 1.0):
                 out.append(
                     (
                         var,
-                        f"the load {dwords} at {words} {k * edges[j]:.3g}-{k * edges[j + 1]:.3g} {unit} ({part} third)",
+                        f"the load {dwords} at {words} {_span(k * edges[j], k * edges[j + 1], unit)} ({part} third)",
                         m & dm,
                         {var: [float(edges[j]), float(edges[j + 1])], "v": [lo_v, hi_v]},
                     )
@@ -100,6 +100,15 @@ def _regions(states: dict, v_eps: float = 2e-3, w_eps: float = 1.0):
         ("u", "the voltage is small (|u| in the lowest fifth)", small, {"|u|": [0.0, float(np.quantile(au, 0.2))]})
     )
     return out
+
+
+def _span(lo: float, hi: float, unit: str) -> str:
+    """'lo to hi unit', three digits; an end within a thousandth of the larger
+    one's size of zero is written 0 (a load position of -0.00323 mm is the
+    rest position read through the encoder's noise)."""
+    tiny = 1e-3 * max(abs(lo), abs(hi))
+    lo, hi = (0.0 if abs(v) < tiny else v for v in (lo, hi))
+    return f"{lo:.3g} to {hi:.3g} {unit}"
 
 
 def correlation_time(e: np.ndarray, max_lag: int = 50) -> float:

@@ -335,3 +335,81 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     assert out["gain"] == pytest.approx(1.0 - want / 2.0, rel=1e-12)
     assert out["effects"] == () and list(out["groups"]) == ["load_static"]
     np.testing.assert_allclose(np.asarray(out["z0"]), np.asarray(without.z0), rtol=1e-12, atol=1e-12)
+
+
+def test_a_located_range_reads_from_to_and_a_rest_position_as_zero():
+    """The pattern's words: a range that starts below zero by encoder noise reads
+    '0 to 4.67 mm', not '-0.00323-4.67 mm'; a real negative end keeps its sign."""
+    from identification._locate import _regions
+
+    n = 300
+    x = np.linspace(-3.23e-6, 0.014, n)
+    states = {
+        "v": np.where(np.arange(n) % 2, 0.01, -0.01),
+        "omega": np.zeros(n),
+        "theta": np.linspace(-30.0, 90.0, n),
+        "x": x,
+        "u": np.linspace(-6.0, 6.0, n),
+        "t": np.arange(n) * 0.01,
+    }
+    words = [w for _, w, _, _ in _regions(states)]
+    third = 1e3 * float(np.quantile(x, 1 / 3))
+    assert f"load position 0 to {third:.3g} mm (low third)" in words
+    assert f"the load rises at load position 0 to {third:.3g} mm (low third)" in words
+    assert "twist -30 to 10 rad (low third)" in words and "voltage -6 to -2 V (low third)" in words
+
+
+def test_a_better_optimum_found_by_the_correction_fit_is_not_credited_to_the_correction(monkeypatch):
+    """The correction is judged against the better of the catalogue refit and
+    its own fit with the weights zeroed: a correction whose term is zero gains
+    nothing over the latter, which becomes the catalogue model (the findings'
+    parameters follow), as on blind run 15's dead band."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from identification._fit import DEFAULT_OPTIONS
+    from identification._fitlogs import BASELINE_FREE, models_for, start_values
+    from tsa_jax._effects import EFFECTS, effect_to_public
+
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=22))
+    models, datas = models_for([log], tuple(EFFECTS))
+    values0 = start_values([log])
+    held = models[0].unresolved(values0, log.dt)
+    free = tuple(n for n in BASELINE_FREE if n not in held) + D.EFFECT_PARAMS
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
+    n, n_train = len(log), int(round(0.7 * len(log)))
+    sigma = np.stack([d.sigma for d in datas])
+    effect = ("asymmetric_friction",)
+    values = {**values0, "f_asym": 0.05}
+    cp = D.correction_problems(log, free, values, effect, opts, n_train, n, sigma)
+    mask_c = D.group_masks(cp, len(free), ("load_friction",))[0]
+    train, _, val, _ = D._problems(models, datas, free, values, opts, n_train, n, D._mask(free, effect), sigma)
+    nu = jnp.zeros((train.u.shape[0], len(train.nuis_idx)))
+    own = D._validation(val, D.initial_point(train, values)[0], D._mask(free, effect))
+    corr = {
+        "train": cp.train,
+        "val_problem": cp.val,
+        "mask": mask_c,
+        "z": cp.z0,  # every weight zero
+        "nu": nu,
+        "z0": cp.z0,
+        "val": D._validation(cp.val, cp.z0, mask_c),
+        "group_gains": {"load_friction": 0.9},
+    }
+
+    def worse(k):
+        return {**own, "val_loss": k * own["val_loss"]}
+
+    final = D.Stage(effect, (None, nu), values, worse(10.0))
+    monkeypatch.setattr(D, "_refit_without_weights", lambda *a: D.Stage(effect, (None, nu), values, worse(5.0)))
+    findings = [{"effect": "asymmetric_friction", "accepted": True, "params": {"f_up": 9.0, "f_down": 9.0}}]
+    got = D._against_refit(corr, final, effect, train, val, findings, opts, lambda *a: None)
+    ref = corr["reference"]
+    assert ref["source"] == "correction fit, weights zeroed" and ref["adopted"] and ref["physical"]
+    assert ref["val_loss"] == pytest.approx(own["val_loss"], rel=1e-12)
+    assert ref["improvement"] == pytest.approx(0.9, rel=1e-12)
+    assert abs(corr["gain"]) < 1e-3, corr["gain"]  # nothing left for the correction
+    assert got.val["val_loss"] == pytest.approx(own["val_loss"], rel=1e-12) and got.effects == effect
+    assert findings[0]["params"] == pytest.approx(effect_to_public("asymmetric_friction", got.values))
+    assert findings[0]["params_first_fit"] == {"f_up": 9.0, "f_down": 9.0}
