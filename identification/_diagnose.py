@@ -571,9 +571,20 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
 def _weights_zeroed(corr, effects, train, val) -> Stage:
     """The catalogue model with `effects` at the parameters the correction's fit
     left it, its weights zeroed (the correction's window states)."""
-    p = eqx.tree_at(lambda q: q.mask, corr["train"], jnp.asarray(corr["mask"]))
-    vals = {k: float(v) for k, v in values_of(p, corr["z"]).items()}
-    return _stage(effects, train, val, _mask(train.free, effects), initial_point(train, vals)[0], corr["nu"])
+    z = _catalogue_coords(corr["train"], corr["z"], train)
+    return _stage(effects, train, val, _mask(train.free, effects), z, corr["nu"])
+
+
+def _catalogue_coords(p: Problem, z, train: Problem):
+    """The catalogue model's coordinates in `z`, a point of the correction's
+    problem `p`, whose first parameters are the catalogue problem `train`'s in
+    the same coordinates. Not through the values: a log-scaled parameter that
+    a fit drove to 0.0 has no coordinate to return to (it stopped the rerun
+    of blind run 15's first cable)."""
+    F = len(train.free)
+    if p.free[:F] != train.free or p.coords[:F] != train.coords:
+        raise ValueError("the correction's problem does not extend the catalogue's")
+    return jnp.asarray(z)[:F]
 
 
 def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -> Stage:
@@ -583,8 +594,7 @@ def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -
     p, y, _ = _full_refit(
         corr["train"], mask, (jnp.asarray(corr["z0"]), final.y[1]), opts, "catalogue refit", "the catalogue model"
     )
-    vals = {k: float(v) for k, v in values_of(p, y[0]).items()}
-    refit = _stage(effects, train, val, _mask(train.free, effects), initial_point(train, vals)[0], y[1])
+    refit = _stage(effects, train, val, _mask(train.free, effects), _catalogue_coords(p, y[0], train), y[1])
     say(f"{'+'.join(effects) or 'baseline'} refitted the same way: {100 * _gain(final.val, refit.val):+.1f} %")
     return refit
 
