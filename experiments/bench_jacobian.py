@@ -56,16 +56,15 @@ import optimistix as optx  # noqa: E402
 import identification._diagnose as D  # noqa: E402
 from identification._correction import GROUPS, FeatureLibrary, _bumps, _hats  # noqa: E402
 from identification._diagnose import (  # noqa: E402
-    EFFECT_PARAMS,
     _mask,
     _most_active,
     _problems,
+    catalogue_models,
     correction_problems,
     group_masks,
 )
 from identification._fit import DEFAULT_OPTIONS, initial_point, residuals, structured_residuals  # noqa: E402
-from identification._fitlogs import BASELINE_FREE, models_for, start_values  # noqa: E402
-from tsa_jax._effects import EFFECTS, OMEGA_EPS, V_EPS  # noqa: E402
+from tsa_jax._effects import OMEGA_EPS, V_EPS  # noqa: E402
 from tsa_jax.logs import read_log  # noqa: E402
 
 
@@ -80,10 +79,7 @@ def best_of(f, *a):
 
 
 log = read_log(args.log)
-models, datas = models_for([log], tuple(EFFECTS))
-values = start_values([log])
-held = models[0].unresolved(values, log.dt)
-free = tuple(n for n in BASELINE_FREE if n not in held) + EFFECT_PARAMS
+models, datas, values, free = catalogue_models(log)
 n, n_train = len(log), int(round(0.7 * len(log)))
 sigma = np.stack([d.sigma for d in datas])
 train, _, _, _ = _problems(models, datas, free, values, DEFAULT_OPTIONS, n_train, n, _mask(free), sigma)

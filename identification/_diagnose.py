@@ -151,6 +151,16 @@ def _most_active(free, extra: int = 0) -> int:
     return sum(n in BASELINE_FREE for n in free) + sum(most) + extra
 
 
+def catalogue_models(log):
+    """The fit models of `log` with every catalogue effect, their data, the
+    start values, and the diagnosis's free parameters: the baseline's that the
+    log resolves (`unresolved` holds the rest), then every effect's."""
+    models, datas = models_for([log], tuple(EFFECTS))
+    values = start_values([log])
+    held = models[0].unresolved(values, log.dt)
+    return models, datas, values, tuple(n for n in BASELINE_FREE if n not in held) + EFFECT_PARAMS
+
+
 def _problems(models, datas, free, values, options, n_train, n, mask, sigma, columns=None):
     """Training and validation problems (and their window starts); the validation
     span is predicted from the data's states (no nuisances) and weighted with the
@@ -245,10 +255,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         raise ValueError(f"log too short to diagnose ({n} samples): need 400 to train and 200 to validate")
     dt = log.dt
     effects = tuple(EFFECTS)
-    models, datas = models_for([log], effects)
-    values0 = start_values([log])
-    held = models[0].unresolved(values0, dt)
-    free = tuple(n_ for n_ in BASELINE_FREE if n_ not in held) + EFFECT_PARAMS
+    models, datas, values0, free = catalogue_models(log)
     opts = dataclasses.replace(options, progress=progress)
     mask0 = _mask(free)
     # The later stages' problems have these shapes already: compile them while

@@ -269,29 +269,31 @@ def test_friction_that_pushes_the_load_is_not_accepted():
     assert not _moved({"f_c": 0.3, "f_asym": 1e-6}, "asymmetric_friction")  # too small to count
 
 
+def _catalogue_start(seed):
+    """A fresh log and what the diagnosis starts from (`catalogue_models`), with
+    quiet options, its length, the training span's and the noise levels."""
+    import dataclasses
+
+    from identification._fit import DEFAULT_OPTIONS
+
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=seed))
+    models, datas, values0, free = D.catalogue_models(log)
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
+    n = len(log)
+    return log, models, datas, values0, free, opts, n, int(round(0.7 * n)), np.stack([d.sigma for d in datas])
+
+
 def test_dropping_an_effect_under_the_correction_refits_the_correction_without_it(monkeypatch):
     """The withdrawal trial (`_without`) refits the correction's own problem
     with the effect's parameters held at the catalogue model's values without
     it: here the refit is stopped at its start, so what it is handed and what
     it returns can be checked against the problems `correction_problems`
     builds afresh for the model without the effect."""
-    import dataclasses
 
     import equinox as eqx
     import jax.numpy as jnp
 
-    from identification._fit import DEFAULT_OPTIONS
-    from identification._fitlogs import BASELINE_FREE, models_for, start_values
-    from tsa_jax._effects import EFFECTS
-
-    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=21))
-    models, datas = models_for([log], tuple(EFFECTS))
-    values0 = start_values([log])
-    held = models[0].unresolved(values0, log.dt)
-    free = tuple(n for n in BASELINE_FREE if n not in held) + D.EFFECT_PARAMS
-    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
-    n, n_train = len(log), int(round(0.7 * len(log)))
-    sigma = np.stack([d.sigma for d in datas])
+    log, _, _, values0, free, opts, n, n_train, sigma = _catalogue_start(21)
     effect = ("asymmetric_friction",)
     with_e = D.correction_problems(log, free, {**values0, "f_asym": 0.3}, effect, opts, n_train, n, sigma)
     without = D.correction_problems(log, free, values0, (), opts, n_train, n, sigma)
@@ -364,22 +366,12 @@ def test_a_better_optimum_found_by_the_correction_fit_is_not_credited_to_the_cor
     its own fit with the weights zeroed: a correction whose term is zero gains
     nothing over the latter, which becomes the catalogue model (the findings'
     parameters follow), as on blind run 15's dead band."""
-    import dataclasses
 
     import jax.numpy as jnp
 
-    from identification._fit import DEFAULT_OPTIONS
-    from identification._fitlogs import BASELINE_FREE, models_for, start_values
-    from tsa_jax._effects import EFFECTS, effect_to_public
+    from tsa_jax._effects import effect_to_public
 
-    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=22))
-    models, datas = models_for([log], tuple(EFFECTS))
-    values0 = start_values([log])
-    held = models[0].unresolved(values0, log.dt)
-    free = tuple(n for n in BASELINE_FREE if n not in held) + D.EFFECT_PARAMS
-    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
-    n, n_train = len(log), int(round(0.7 * len(log)))
-    sigma = np.stack([d.sigma for d in datas])
+    log, models, datas, values0, free, opts, n, n_train, sigma = _catalogue_start(22)
     effect = ("asymmetric_friction",)
     values = {**values0, "f_asym": 0.05}
     cp = D.correction_problems(log, free, values, effect, opts, n_train, n, sigma)
