@@ -54,7 +54,7 @@ import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
 import identification._diagnose as D  # noqa: E402
-from identification._correction import GROUPS, FeatureLibrary, _bumps, _hats  # noqa: E402
+from identification._correction import FeatureLibrary, _bumps, _hats  # noqa: E402
 from identification._diagnose import (  # noqa: E402
     _mask,
     _most_active,
@@ -148,9 +148,7 @@ class PlainLibrary(FeatureLibrary):
     """The same force and torque as the sums of the K hats and bumps."""
 
     def __call__(self, theta, omega, x, v, w):
-        sizes = [n for _, K in self.bases() for n in (K, 1, K, 1)] + [self.size(g) for g in GROUPS]
-        ends = np.cumsum((0, *sizes))
-        sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = (w[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True))
+        sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = self.split(w)
         h_x, g_x = jnp.sum(_hats(x, sx, sxw[0]) * a, -1), jnp.sum(_bumps(x, fx, fxw[0]) * b, -1)
         h_t, g_t = jnp.sum(_hats(theta, st, stw[0]) * c, -1), jnp.sum(_bumps(theta, ft, ftw[0]) * d, -1)
         return h_x + g_x * jnp.tanh(v / V_EPS), h_t + g_t * jnp.tanh(omega / OMEGA_EPS)

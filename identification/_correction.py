@@ -66,11 +66,15 @@ class FeatureLibrary:
         """(name prefix, centres) of each basis, in their order in `w`."""
         return (("", self.n_static), ("f", self.n_friction))
 
-    def __call__(self, theta, omega, x, v, w):
-        # per basis: x centres, x width, theta centres, theta width; then a-d
+    def split(self, w) -> tuple:
+        """`w` cut into its twelve parts: per basis (static, then friction) its
+        x centres, x width, theta centres and theta width; then a, b, c, d."""
         sizes = [n for _, K in self.bases() for n in (K, 1, K, 1)] + [self.size(g) for g in GROUPS]
         ends = np.cumsum((0, *sizes))
-        sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = (w[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True))
+        return tuple(w[i:j] for i, j in zip(ends[:-1], ends[1:], strict=True))
+
+    def __call__(self, theta, omega, x, v, w):
+        sx, sxw, st, stw, fx, fxw, ft, ftw, a, b, c, d = self.split(w)
         # Forces go on along their outer segment beyond the outer centres,
         # friction keeps its edge value: continued by its tangent, a sticky
         # stretch near the top of the training range became a friction growing

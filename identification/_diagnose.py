@@ -38,7 +38,6 @@ from ._fit import (
     FitOptions,
     Problem,
     _minimise,
-    _to_coord,
     build_problem,
     fit,
     initial_point,
@@ -499,17 +498,20 @@ def _without(corr: dict, effect: str, rest: Stage, opts) -> dict:
     off = {k: jnp.asarray(rest.values[k], train.fixed[k].dtype) for k in names}
     mask = np.array([0.0 if k in names else m for k, m in zip(train.free, corr["mask"], strict=True)])
     train, val = (eqx.tree_at(lambda q: q.fixed, p, {**p.fixed, **off}) for p in (train, val))
-    # in coordinates, not through the values: a log-scaled parameter driven to
-    # 0.0 (c_v once, in blind run 8) has no coordinate to return to
-    z = jnp.asarray(corr["z"])
-    for k in names:
-        i = train.free.index(k)
-        z = z.at[i].set(_to_coord(float(rest.values[k]), train.coords[i]))
+    # In coordinates, `rest`'s own, not through the values: a log-scaled
+    # parameter driven to 0.0 (c_v once, in blind run 8) has no coordinate to
+    # return to. The correction's problem extends the catalogue's, whose
+    # coordinates come first.
+    z_rest = jnp.asarray(rest.y[0])
+    F = z_rest.shape[0]
+    if train.free[F:] != weight_names(FeatureLibrary()):
+        raise ValueError("the correction's problem does not extend the catalogue model's")
+    idx = jnp.asarray([train.free.index(k) for k in sorted(names)])
+    z = jnp.asarray(corr["z"]).at[idx].set(z_rest[idx])
     p, y, _ = _full_refit(train, mask, (z, corr["nu"]), opts, f"without {effect}", f"the correction without {effect}")
     values = {k: float(v) for k, v in values_of(p, y[0]).items()}
     group = next(iter(corr["groups"]))
     got = _validation(val, y[0], mask)
-    held = {k: float(v) for k, v in train.fixed.items()}
     described = describe(FeatureLibrary(), values, corr["x_range"], corr["theta_range"])[group]
     return {
         "val": got,
@@ -528,7 +530,7 @@ def _without(corr: dict, effect: str, rest: Stage, opts) -> dict:
         "effects": rest.effects,
         "starts": corr["starts"],
         # the catalogue model without the effect, weights zero (`_refit_without_weights`)
-        "z0": initial_point(train, {**held, **rest.values, **{w: 0.0 for w in train.free if w not in rest.values}})[0],
+        "z0": jnp.asarray(corr["z0"]).at[:F].set(z_rest),
     }
 
 

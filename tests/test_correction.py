@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from identification._correction import FeatureLibrary, hinge, levenberg_marquardt
+from identification._correction import GROUPS, FeatureLibrary, hinge, levenberg_marquardt
 from identification._diagnose import refit_starts
 from tsa_jax._effects import OMEGA_EPS, V_EPS
 
@@ -164,6 +164,22 @@ def _plain(lib, theta, omega, x, v, w):
     h_t = _hats(theta, take("ct", Ks), w[n["wt"]]) @ take("shaft_static", Ks)
     g_t = _bumps(theta, take("fct", Kf), w[n["fwt"]]) @ take("shaft_friction", Kf)
     return h_x + g_x * jnp.tanh(v / V_EPS), h_t + g_t * jnp.tanh(omega / OMEGA_EPS)
+
+
+def test_the_weight_vector_splits_into_the_parts_its_names_give():
+    """`FeatureLibrary.split` against the names: each part holds the weights
+    named for it, in order, and the parts cover the vector once."""
+    lib = FeatureLibrary()
+    parts = lib.split(np.array(lib.names(), dtype=object))
+    want = ["cx", "wx", "ct", "wt", "fcx", "fwx", "fct", "fwt", *GROUPS]
+    assert [len(p) for p in parts] == [
+        *(n for K in (lib.n_static, lib.n_friction) for n in (K, 1, K, 1)),
+        *(lib.size(g) for g in GROUPS),
+    ]
+    for prefix, part in zip(want, parts, strict=True):
+        named = [prefix] if prefix in ("wx", "wt", "fwx", "fwt") else [f"{prefix}{k}" for k in range(len(part))]
+        assert list(part) == named
+    assert sum(len(p) for p in parts) == len(lib.names())
 
 
 @pytest.mark.parametrize("x", [0.0031, 0.0093, 0.0177, 0.026])

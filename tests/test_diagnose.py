@@ -315,8 +315,10 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
         "x_range": with_e.x_range,
         "theta_range": with_e.theta_range,
         "starts": (with_e.starts_t, with_e.starts_v),
+        "z0": with_e.z0,
     }
-    rest = D.Stage((), None, dict(values0), {"val_loss": 2.0})
+    F = len(free)
+    rest = D.Stage((), (without.z0[:F], None), dict(values0), {"val_loss": 2.0})
     handed = []
 
     def stopped(problem, mask, y0, opts, label, what):
@@ -337,6 +339,14 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     assert out["gain"] == pytest.approx(1.0 - want / 2.0, rel=1e-12)
     assert out["effects"] == () and list(out["groups"]) == ["load_static"]
     np.testing.assert_allclose(np.asarray(out["z0"]), np.asarray(without.z0), rtol=1e-12, atol=1e-12)
+
+    # a log-scaled parameter that the catalogue fit drove to 0.0 (its coordinate
+    # below exp's range) keeps its coordinate: there is none to map 0.0 back to
+    k_cv = free.index("c_v")
+    rest = D.Stage((), (without.z0[:F].at[k_cv].set(-800.0), None), {**values0, "c_v": 0.0}, {"val_loss": 2.0})
+    handed.clear()
+    out = D._without(corr, "asymmetric_friction", rest, opts)
+    assert float(out["z0"][k_cv]) == -800.0 and np.isfinite(out["val"]["val_loss"])
 
 
 def test_a_located_range_reads_from_to_and_a_rest_position_as_zero():
