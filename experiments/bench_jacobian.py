@@ -23,7 +23,12 @@ Last, the correction's feature library as it is (hats summed by interpolation,
 the bumps' derivative by hand, held centres not differentiated:
 `identification/_correction.py`) against the plain sums of its K hats and
 bumps that JAX differentiates by its own rules, on that problem with its
-weights at a point where every group is nonzero. Synthetic rig, not a real one.
+weights at a point where every group is nonzero.
+
+Last, the Levenberg-Marquardt step's linear solve: QR of the damped Jacobian
+(optimistix's default, which the fits use) against Cholesky on the normal
+equations, on both problems, with the Jacobian's condition number (why the
+fits keep QR: `identification/_fit.py::_lm`). Synthetic rig, not a real one.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import lineax as lx  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
@@ -94,8 +100,10 @@ t_struct_jac, Js = best_of(struct_jac, y0, train)
 jac_diff = max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(a))) for a, b in zip(Jd, Js, strict=True))
 
 
-def solver(fn):
-    lm = optx.LevenbergMarquardt(rtol=DEFAULT_OPTIONS.rtol, atol=DEFAULT_OPTIONS.atol)
+def solver(fn, linear_solver=None):
+    lm = optx.LevenbergMarquardt(
+        rtol=DEFAULT_OPTIONS.rtol, atol=DEFAULT_OPTIONS.atol, linear_solver=linear_solver or lx.QR()
+    )
 
     @eqx.filter_jit
     def run(y, q):
@@ -184,6 +192,32 @@ def library_vs_plain():
 
 correction_library = library_vs_plain()
 
+
+def qr_vs_normal():
+    """`--steps` LM steps by optimistix's QR of the damped Jacobian against
+    Cholesky on the normal equations (`lineax.Normal`), on the baseline's
+    problem and the correction's, with the Jacobian's condition number there
+    (all columns, then each scaled to unit norm; zero ones dropped)."""
+    out = {}
+    for tag, q, y in (("baseline", train, y0), ("correction", eqx.tree_at(lambda q: q.mask, cp.train, mask_c), None)):
+        if y is None:
+            y = (cp.z0.at[F:].set(0.01 * mask_c[F:]), jnp.zeros_like(y0[1]))
+        Jz, Jnu = struct_jac(y, q)
+        J = np.concatenate([np.asarray(Jz), np.asarray(Jnu).reshape(Jnu.shape[0], -1)], axis=1)
+        norms = np.linalg.norm(J, axis=0)
+        s_all = np.linalg.svd(J[:, norms > 0], compute_uv=False)
+        s_unit = np.linalg.svd(J[:, norms > 0] / norms[norms > 0], compute_uv=False)
+        row = {"cond": float(s_all[0] / s_all[-1]), "cond_columns_scaled": float(s_unit[0] / s_unit[-1])}
+        for name, ls in (("qr", lx.QR()), ("normal_cholesky", lx.Normal(lx.Cholesky()))):
+            t, (_, ssq, steps) = best_of(solver(lambda y, q: structured_residuals(y, q), ls), y, q)
+            row |= {f"lm_{name}_s": t, f"ssq_{name}": float(ssq), f"steps_{name}": int(steps)}
+        row["lm_speedup_normal"] = row["lm_qr_s"] / row["lm_normal_cholesky_s"]
+        out[tag] = row
+    return out
+
+
+linear_solver = qr_vs_normal()
+
 out = {
     "log": str(args.log.name),
     "windows": W,
@@ -207,13 +241,22 @@ out = {
     "active_columns_baseline": baseline_active,
     "active_columns_correction": {"group": group, "free_params": len(cp.train.free), **correction_active},
     "correction_library": {"group": group, **correction_library},
+    "linear_solver": linear_solver,
     "cpu_cores": os.cpu_count(),
     "machine": platform.machine(),
     "devices": [str(d) for d in jax.devices()],
 }
+
+
+def line(d: dict) -> str:
+    return ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in d.items())
+
+
 for k, v in out.items():
-    if isinstance(v, dict):
-        v = ", ".join(f"{kk} {vv:.4g}" if isinstance(vv, float) else f"{kk} {vv}" for kk, vv in v.items())
+    if isinstance(v, dict) and all(isinstance(vv, dict) for vv in v.values()):
+        v = "; ".join(f"{kk}: {line(vv)}" for kk, vv in v.items())
+    elif isinstance(v, dict):
+        v = line(v)
     print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
 args.output.parent.mkdir(parents=True, exist_ok=True)
 args.output.write_text(json.dumps(out, indent=2) + "\n")

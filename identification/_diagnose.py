@@ -58,24 +58,29 @@ EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
 # validation loss by at most 0.046 %, the learned correction by at most 0.063 %,
 # and the strongest residual pattern left had |z| = 2.8; on 40 more
 # (--catalogue-only, seeds 6000..6039) the best candidate by at most 0.092 %
-# (90th percentile 0.043 %). The first catalogue effect must improve the
-# validation loss (relative) by ACCEPT_REL, five times the largest of those 52;
-# a second effect, and an effect kept beside the learned correction, by
-# SECOND_REL (each model there is already a fit of a mismatch, whose leftovers
-# a wrong effect can absorb, and no calibration covers that); the correction
-# (many more parameters) by CORRECTION_REL, tried when a pattern with
-# |z| > STRUCTURE_Z remains. Each sits well above what noise gave, for margin
-# over the rigs the calibration did not draw. (ACCEPT_REL was 1 % through
-# blind run 8, which missed 0.052 N of asymmetric friction at a gain of 0.96 %.)
+# (90th percentile 0.043 %), and the strongest pattern had |z| = 4.22 since
+# position and twist are binned in sixths by direction too (2.98 in thirds
+# alone; calibrate_diagnose_catalogue_sixths.json). The first catalogue effect
+# must improve the validation loss (relative) by ACCEPT_REL, five times the
+# largest of those 52; a second effect, and an effect kept beside the learned
+# correction, by SECOND_REL (each model there is already a fit of a mismatch,
+# whose leftovers a wrong effect can absorb, and no calibration covers that);
+# the correction (many more parameters) by CORRECTION_REL, tried when a pattern
+# with |z| > STRUCTURE_Z (REPORT_Z, the bar for naming one in the report)
+# remains. Each sits well above what noise gave, for margin over the rigs the
+# calibration did not draw. (ACCEPT_REL was 1 % through blind run 8, which
+# missed 0.052 N of asymmetric friction at a gain of 0.96 %.)
 ACCEPT_REL = 0.005
 SECOND_REL = 0.01
 CORRECTION_REL = 0.05
-STRUCTURE_Z = 4.0
+STRUCTURE_Z = 5.0  # 4.0 with thirds alone; every off-catalogue log of blind runs 11-15 had |z| >= 8.1
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
 # ... if their screening gain (window states held) passes REFIT_REL: screening
 # understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
-# 0.8 % refitted), and on the 52 effect-free logs it never passed 0.1 %.
-REFIT_REL = ACCEPT_REL / 2
+# 0.8 % refitted; blind run 16: another screened at 0.2 %, below the half of
+# ACCEPT_REL this was, refitted 0.71 %), and on the 52 effect-free logs it
+# never passed 0.092 %.
+REFIT_REL = 0.0015
 CORRECTION_STEPS = 40  # Levenberg-Marquardt steps of the chosen correction's full refit
 REPORT_Z = 5.0
 # A channel predicted with an RMS error above half its spread: the baseline

@@ -78,22 +78,26 @@ def _regions(states: dict, v_eps: float = 2e-3, w_eps: float = 1.0):
                 )
             )
     # where along the stroke, by direction: a friction that depends on position
-    # shows with opposite signs rising and falling, and cancels in a plain bin
+    # shows with opposite signs rising and falling, and cancels in a plain bin.
+    # In sixths too: a sticky stretch of 4 mm (blind run 16) is a third of a
+    # third, whose mean it barely moved (|z| 3.3).
     for var, words, unit, k in (("x", "load position", "mm", 1e3), ("theta", "twist", "rad", 1.0)):
         a = states[var]
-        edges = np.quantile(a, [0, 1 / 3, 2 / 3, 1])
-        for j, part in enumerate(("low", "middle", "high")):
-            m = (a >= edges[j]) & (a <= edges[j + 1])
-            for d, (dwords, dm) in enumerate((("rises", v > v_eps), ("falls", v < -v_eps))):
-                lo_v, hi_v = (v_eps, float(v.max())) if d == 0 else (float(v.min()), -v_eps)
-                out.append(
-                    (
-                        var,
-                        f"the load {dwords} at {words} {_span(k * edges[j], k * edges[j + 1], unit)} ({part} third)",
-                        m & dm,
-                        {var: [float(edges[j]), float(edges[j + 1])], "v": [lo_v, hi_v]},
+        for parts in ((" (low third)", " (middle third)", " (high third)"), ("",) * 6):
+            edges = np.quantile(a, np.linspace(0.0, 1.0, len(parts) + 1))
+            for j, part in enumerate(parts):
+                m = (a >= edges[j]) & (a <= edges[j + 1])
+                span = _span(k * edges[j], k * edges[j + 1], unit)
+                for d, (dwords, dm) in enumerate((("rises", v > v_eps), ("falls", v < -v_eps))):
+                    lo_v, hi_v = (v_eps, float(v.max())) if d == 0 else (float(v.min()), -v_eps)
+                    out.append(
+                        (
+                            var,
+                            f"the load {dwords} at {words} {span}{part}",
+                            m & dm,
+                            {var: [float(edges[j]), float(edges[j + 1])], "v": [lo_v, hi_v]},
+                        )
                     )
-                )
     au = np.abs(states["u"])
     small = au < np.quantile(au, 0.2)
     out.append(

@@ -415,3 +415,28 @@ def test_a_better_optimum_found_by_the_correction_fit_is_not_credited_to_the_cor
     assert got.val["val_loss"] == pytest.approx(own["val_loss"], rel=1e-12) and got.effects == effect
     assert findings[0]["params"] == pytest.approx(effect_to_public("asymmetric_friction", got.values))
     assert findings[0]["params_first_fit"] == {"f_up": 9.0, "f_down": 9.0}
+
+
+def test_a_narrow_sticky_stretch_stands_out_in_a_sixth_of_the_stroke_by_direction():
+    """Friction on a 4 mm stretch of a 35 mm stroke, opposing the motion (so of
+    opposite signs rising and falling), fills 69 % of the sixth of the stroke
+    that holds it and 34 % of the third: the strongest pattern is that sixth
+    by direction, its z about 1.4 times the best third's."""
+    from identification._locate import patterns
+
+    rng = np.random.default_rng(3)
+    t = np.arange(6000) * 0.01
+    x = 0.035 * (1.0 - np.abs(2.0 * ((t / 12.0) % 1.0) - 1.0))  # 0-35 mm and back, 12 s
+    v = np.gradient(x, t)
+    band = (x > 0.012) & (x < 0.016)
+    e = 0.1 * np.sign(v) * band + rng.normal(0.0, 0.05, t.size)
+    theta = 60.0 + 50.0 * np.sin(t / 7.0)
+    states = {"v": v, "omega": np.gradient(theta, t), "theta": theta, "x": x, "u": 2.0 * np.sin(t), "t": t}
+    found = patterns({"f": e}, states, {"f": 0.05})
+    top = found[0]
+    rises = top.where == "the load rises at load position 11.7 to 17.5 mm"
+    assert rises or top.where == "the load falls at load position 11.7 to 17.5 mm"
+    assert top.region["x"][0] < 0.012 < 0.016 < top.region["x"][1]
+    assert np.sign(top.mean) == (1 if rises else -1)  # the friction opposes the motion
+    thirds = max(abs(p.z) for p in found if "third" in p.where)
+    assert abs(top.z) > 1.25 * thirds
