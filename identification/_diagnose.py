@@ -65,15 +65,18 @@ EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
 # largest of those 52; a second effect, and an effect kept beside the learned
 # correction, by SECOND_REL (each model there is already a fit of a mismatch,
 # whose leftovers a wrong effect can absorb, and no calibration covers that);
-# the correction (many more parameters) by CORRECTION_REL, tried when a pattern
-# with |z| > STRUCTURE_Z (REPORT_Z, the bar for naming one in the report)
-# remains. Each sits well above what noise gave, for margin over the rigs the
-# calibration did not draw. (ACCEPT_REL was 1 % through blind run 8, which
-# missed 0.052 N of asymmetric friction at a gain of 0.96 %.)
+# the correction (many more parameters) by CORRECTION_REL. Each sits well above
+# what noise gave, for margin over the rigs the calibration did not draw.
+# (ACCEPT_REL was 1 % through blind run 8, which missed 0.052 N of asymmetric
+# friction at a gain of 0.96 %.) The correction is tried when a pattern with
+# |z| > STRUCTURE_Z remains: that decides only whether it is fitted, not whether
+# it is accepted, so it sits where real mismatches are and noise sometimes
+# passes it (one of those 40 logs, at 4.22: the correction gained 0.023 %);
+# at 5 a 0.54 N sticky stretch of blind run 16 (30 % to gain) went unfitted.
 ACCEPT_REL = 0.005
 SECOND_REL = 0.01
 CORRECTION_REL = 0.05
-STRUCTURE_Z = 5.0  # 4.0 with thirds alone; every off-catalogue log of blind runs 11-15 had |z| >= 8.1
+STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
 # ... if their screening gain (window states held) passes REFIT_REL: screening
 # understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
