@@ -725,6 +725,9 @@ def _finding(effect, stage, gain, score, accepted, before, second=False) -> dict
         "score": score,
         "accepted": bool(accepted),
         "second": second,
+        # inside its bounds and not negligible (`_moved`): a gain at values
+        # that are not is no evidence of the effect
+        "physical": _moved(stage.values, effect),
         "evidence": evidence,
     }
 
@@ -1114,7 +1117,14 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
         )
     if not accepted and not final_corr:
         best = max(findings, key=lambda f: f["improvement"]) if findings else None
-        if best is not None and located:
+        if best is not None and best["improvement"] > ACCEPT_REL and not best.get("physical", True):
+            params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items())
+            parts.append(
+                f"No catalogue effect is accepted: the best candidate, {best['effect']} "
+                f"({100 * best['improvement']:+.1f} %), gains only at values outside its physical range "
+                f"or too small to matter ({params})."
+            )
+        elif best is not None and located:
             parts.append(
                 f"No catalogue effect improves the prediction by more than noise would "
                 f"(best: {best['effect']}, {100 * best['improvement']:+.1f} %)."

@@ -440,3 +440,26 @@ def test_a_narrow_sticky_stretch_stands_out_in_a_sixth_of_the_stroke_by_directio
     assert np.sign(top.mean) == (1 if rises else -1)  # the friction opposes the motion
     thirds = max(abs(p.z) for p in found if "third" in p.where)
     assert abs(top.z) > 1.25 * thirds
+
+
+def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
+    """The summary when nothing is accepted: a best candidate that beats the
+    margin only at values outside its bounds is said to be so, with its
+    values, not 'within what noise gives'; one under the margin is."""
+    report = {"baseline": {"val_loss": 3.3e-4}, "final": {"val_loss": 3.3e-4}, "warnings": []}
+
+    def summary(improvement, physical):
+        finding = {
+            "effect": "strand_friction",
+            "params": {"mu_s": -0.02},
+            "improvement": improvement,
+            "accepted": False,
+            "physical": physical,
+        }
+        return D._summary(report, [], (), [finding], None, None)
+
+    words = summary(0.021, False)
+    assert "gains only at values outside its physical range" in words and "mu_s = -0.02" in words
+    assert "within what noise gives" not in words
+    assert "is within what noise gives" in summary(0.0002, True)
+    assert "is within what noise gives" in summary(0.021 * D.ACCEPT_REL, False)
