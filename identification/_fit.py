@@ -243,10 +243,11 @@ def _with_aux(y, problem: Problem):
 
 def _lm(rtol: float, atol: float):
     # The damped step by optimistix's default, QR of [J; sqrt(lam) I]. Cholesky
-    # on the normal equations (lineax.Normal) makes a step 1.5-2x cheaper here,
-    # but cond(J) is ~5e9 (5e3 with its columns scaled): on blind run 12's
-    # first cable the correction's refits then took more steps to higher sums
-    # of squares (5912 against 5086), and the diagnosis was no faster.
+    # on the normal equations (lineax.Normal) makes a step 1.4-2x cheaper, but
+    # cond(J) at the start reaches 8e15 (1e9 with its columns scaled; both in
+    # bench_jacobian.py), and on blind run 12's first cable the correction's
+    # refits then took more steps to higher sums of squares (5912 against
+    # 5086), and the diagnosis was no faster.
     return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
 
 
