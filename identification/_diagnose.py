@@ -80,8 +80,8 @@ STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
 # ... if their screening gain (window states held) passes REFIT_REL: screening
 # understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
-# 0.8 % refitted; blind run 16: another screened at 0.2 %, below the half of
-# ACCEPT_REL this was, refitted 0.71 %), and on the 52 effect-free logs it
+# 0.8 % refitted; blind run 16: another screened at 0.2 %, under the bar then,
+# half of ACCEPT_REL, refitted 0.71 %), and on the 52 effect-free logs it
 # never passed 0.092 %.
 REFIT_REL = 0.0015
 CORRECTION_STEPS = 40  # Levenberg-Marquardt steps of the chosen correction's full refit
