@@ -22,8 +22,9 @@ one group active: load friction, the largest).
 Last, the correction's feature library as it is (hats summed by interpolation,
 the bumps' derivative by hand, held centres not differentiated:
 `identification/_correction.py`) against the plain sums of its K hats and
-bumps that JAX differentiates by its own rules, on that problem with its
-weights at a point where every group is nonzero.
+bumps that JAX differentiates by its own rules, on that problem with the
+load-friction group's weights nonzero (the mask holds the other groups' at
+zero; their hats and bumps are evaluated all the same).
 
 Last, the Levenberg-Marquardt step's linear solve: QR of the damped Jacobian
 (optimistix's default, which the fits use) against Cholesky on the normal
@@ -148,6 +149,8 @@ cp = correction_problems(log, free, values, (), DEFAULT_OPTIONS, n_train, n, sig
 group = "load_friction"
 mask_c = jnp.asarray(group_masks(cp, F, (group,))[0], cp.train.mask.dtype)
 assert float(jnp.sum(mask_c[F:])) > 0, group
+# every weight 0.01 of its scale; the mask makes only the group's act
+y_c = (cp.z0.at[F:].set(0.01), jnp.zeros_like(y0[1]))
 correction_active = active_vs_all(eqx.tree_at(lambda q: q.mask, cp.train, mask_c), (cp.z0, jnp.zeros_like(y0[1])))
 
 
@@ -167,14 +170,11 @@ def library_vs_plain():
     against `PlainLibrary` (its own compile: the library is static)."""
     with mock.patch.object(D, "FeatureLibrary", PlainLibrary):
         plain = correction_problems(log, free, values, (), DEFAULT_OPTIONS, n_train, n, sigma).train
-    # every weight 0.01 of its scale, so that all four groups act
-    w0 = cp.z0.at[F:].set(0.01)
-    y = (w0, jnp.zeros_like(y0[1]))
     out = {}
     for tag, q in (("plain", plain), ("library", cp.train)):
         q = eqx.tree_at(lambda q: q.mask, q, mask_c)
-        t_j, J = best_of(struct_jac, y, q)
-        t_lm, (_, ssq, _) = best_of(structured_lm, y, q)
+        t_j, J = best_of(struct_jac, y_c, q)
+        t_lm, (_, ssq, _) = best_of(structured_lm, y_c, q)
         out[tag] = (t_j, J, t_lm, float(ssq))
     (tp, Jp, lp, sp), (tl, Jl, ll, sl) = out["plain"], out["library"]
     return {
@@ -199,9 +199,7 @@ def qr_vs_normal():
     problem and the correction's, with the Jacobian's condition number there
     (all columns, then each scaled to unit norm; zero ones dropped)."""
     out = {}
-    for tag, q, y in (("baseline", train, y0), ("correction", eqx.tree_at(lambda q: q.mask, cp.train, mask_c), None)):
-        if y is None:
-            y = (cp.z0.at[F:].set(0.01 * mask_c[F:]), jnp.zeros_like(y0[1]))
+    for tag, q, y in (("baseline", train, y0), ("correction", eqx.tree_at(lambda q: q.mask, cp.train, mask_c), y_c)):
         Jz, Jnu = struct_jac(y, q)
         J = np.concatenate([np.asarray(Jz), np.asarray(Jnu).reshape(Jnu.shape[0], -1)], axis=1)
         norms = np.linalg.norm(J, axis=0)

@@ -378,7 +378,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["correction_s"] = time.perf_counter() - t4
     if final_corr and accepted:
         t5 = time.perf_counter()
-        kept, final_corr = _withdraw(accepted, stages, final_corr, findings, opts, say)
+        kept, final_corr = _withdraw(accepted, stages, final_corr, findings, train, opts, say)
         if kept != accepted:  # restate the correction's gain over what it now sits on, refitted alike
             accepted = kept
             stages[accepted] = _against_refit(final_corr, stages[accepted], accepted, train, val, findings, opts, say)
@@ -454,7 +454,7 @@ REPRESENTS = {
 }
 
 
-def _withdraw(accepted, stages, corr, findings, opts, say):
+def _withdraw(accepted, stages, corr, findings, train: Problem, opts, say):
     """Backward elimination once the learned correction is in: a catalogue effect
     that adds less than SECOND_REL to the validation loss on top of it is
     withdrawn (its finding says so), and the correction refitted without it
@@ -471,7 +471,7 @@ def _withdraw(accepted, stages, corr, findings, opts, say):
         for e in testable:
             rest = tuple(a for a in accepted if a != e)
             say(f"withdraw {e}? refitting the correction without it")
-            trials[e] = _without(corr, e, stages[rest], opts)
+            trials[e] = _without(corr, e, stages[rest], train, opts)
         adds = {k: _gain(t["val"], corr["val"]) for k, t in trials.items()}
         for f in findings:
             if f["effect"] in adds and f["accepted"]:
@@ -492,11 +492,11 @@ def _withdraw(accepted, stages, corr, findings, opts, say):
     return accepted, corr
 
 
-def _without(corr: dict, effect: str, rest: Stage, opts) -> dict:
+def _without(corr: dict, effect: str, rest: Stage, catalogue: Problem, opts) -> dict:
     """The correction `corr` refitted with `effect` switched off (its parameters
-    held at their values in `rest`, the catalogue model without it): on the
-    correction's own reweighted problem, from its solution, CORRECTION_STEPS
-    steps. Returned as `_fit_correction` returns a correction, on `rest`. Blind
+    held at their values in `rest`, the catalogue model without it, a point of
+    the problem `catalogue`): on the correction's own reweighted problem, from
+    its solution, CORRECTION_STEPS steps. Returned as `_fit_correction` returns a correction, on `rest`. Blind
     runs 12-14 refitted it first on the catalogue model's noise levels, then
     reweighted and refitted again, as the correction itself is fitted: twice
     the steps (on blind run 12's first cable, 52 s of its 155), for a test that
@@ -508,22 +508,20 @@ def _without(corr: dict, effect: str, rest: Stage, opts) -> dict:
     train, val = (eqx.tree_at(lambda q: q.fixed, p, {**p.fixed, **off}) for p in (train, val))
     # In coordinates, `rest`'s own, not through the values: a log-scaled
     # parameter driven to 0.0 (c_v once, in blind run 8) has no coordinate to
-    # return to. The correction's problem extends the catalogue's, whose
-    # coordinates come first.
+    # return to.
+    F = _extends(train, catalogue)
     z_rest = jnp.asarray(rest.y[0])
-    F = z_rest.shape[0]
-    if train.free[F:] != weight_names(FeatureLibrary()):
-        raise ValueError("the correction's problem does not extend the catalogue model's")
     idx = jnp.asarray([train.free.index(k) for k in sorted(names)])
     z = jnp.asarray(corr["z"]).at[idx].set(z_rest[idx])
     p, y, _ = _full_refit(train, mask, (z, corr["nu"]), opts, f"without {effect}", f"the correction without {effect}")
     values = {k: float(v) for k, v in values_of(p, y[0]).items()}
     group = next(iter(corr["groups"]))
     got = _validation(val, y[0], mask)
+    gain = _gain(rest.val, got)
     described = describe(FeatureLibrary(), values, corr["x_range"], corr["theta_range"])[group]
     return {
         "val": got,
-        "gain": _gain(rest.val, got),
+        "gain": gain,
         "groups": {group: described},
         "values": values,
         "x_range": corr["x_range"],
@@ -534,7 +532,7 @@ def _without(corr: dict, effect: str, rest: Stage, opts) -> dict:
         "val_problem": val,
         "z": y[0],
         "nu": y[1],
-        "group_gains": {group: _gain(rest.val, got)},
+        "group_gains": {group: gain},
         "effects": rest.effects,
         "starts": corr["starts"],
         # the catalogue model without the effect, weights zero (`_refit_without_weights`)
@@ -592,16 +590,21 @@ def _weights_zeroed(corr, effects, train, val) -> Stage:
     return _stage(effects, train, val, _mask(train.free, effects), z, corr["nu"])
 
 
-def _catalogue_coords(p: Problem, z, train: Problem):
-    """The catalogue model's coordinates in `z`, a point of the correction's
-    problem `p`, whose first parameters are the catalogue problem `train`'s in
-    the same coordinates. Not through the values: a log-scaled parameter that
-    a fit drove to 0.0 has no coordinate to return to (it stopped the rerun
-    of blind run 15's first cable)."""
+def _extends(p: Problem, train: Problem) -> int:
+    """How many parameters the catalogue problem `train` has; ValueError unless
+    they are the first of the correction's problem `p`, in the same coordinates."""
     F = len(train.free)
     if p.free[:F] != train.free or p.coords[:F] != train.coords:
         raise ValueError("the correction's problem does not extend the catalogue's")
-    return jnp.asarray(z)[:F]
+    return F
+
+
+def _catalogue_coords(p: Problem, z, train: Problem):
+    """The catalogue model's coordinates in `z`, a point of the correction's
+    problem `p` (`_extends`). Not through the values: a log-scaled parameter that
+    a fit drove to 0.0 has no coordinate to return to (it stopped the rerun
+    of blind run 15's first cable)."""
+    return jnp.asarray(z)[: _extends(p, train)]
 
 
 def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -> Stage:
@@ -1117,7 +1120,7 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
         )
     if not accepted and not final_corr:
         best = max(findings, key=lambda f: f["improvement"]) if findings else None
-        if best is not None and best["improvement"] > ACCEPT_REL and not best.get("physical", True):
+        if best is not None and best["improvement"] > ACCEPT_REL and not best["physical"]:
             params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items())
             parts.append(
                 f"No catalogue effect is accepted: the best candidate, {best['effect']} "

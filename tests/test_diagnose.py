@@ -293,7 +293,8 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     import equinox as eqx
     import jax.numpy as jnp
 
-    log, _, _, values0, free, opts, n, n_train, sigma = _catalogue_start(21)
+    log, models, datas, values0, free, opts, n, n_train, sigma = _catalogue_start(21)
+    catalogue = D._problems(models, datas, free, values0, opts, n_train, n, D._mask(free), sigma)[0]
     effect = ("asymmetric_friction",)
     with_e = D.correction_problems(log, free, {**values0, "f_asym": 0.3}, effect, opts, n_train, n, sigma)
     without = D.correction_problems(log, free, values0, (), opts, n_train, n, sigma)
@@ -326,7 +327,7 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
         return eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask)), y0, 0.0
 
     monkeypatch.setattr(D, "_full_refit", stopped)
-    out = D._without(corr, "asymmetric_friction", rest, opts)
+    out = D._without(corr, "asymmetric_friction", rest, catalogue, opts)
     ((problem, m, (z_start, nu_start)),) = handed
     np.testing.assert_array_equal(m, np.where(np.arange(mask.size) == k_asym, 0.0, mask))
     np.testing.assert_array_equal(np.asarray(problem.weight), np.asarray(train.weight))  # its own weighting
@@ -345,7 +346,7 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     k_cv = free.index("c_v")
     rest = D.Stage((), (without.z0[:F].at[k_cv].set(-800.0), None), {**values0, "c_v": 0.0}, {"val_loss": 2.0})
     handed.clear()
-    out = D._without(corr, "asymmetric_friction", rest, opts)
+    out = D._without(corr, "asymmetric_friction", rest, catalogue, opts)
     assert float(out["z0"][k_cv]) == -800.0 and np.isfinite(out["val"]["val_loss"])
 
 
