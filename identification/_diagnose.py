@@ -345,7 +345,11 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         if g2[e2] > SECOND_REL and _moved(pairs[e2].values, e2):
             st2 = _refit(models, datas, free, pairs[e2], (accepted[0], e2), train, val, opts, n_train)
             g2[e2] = _gain(first.val, st2.val)
-            if g2[e2] > SECOND_REL:
+            # Both effects physical after the refit, not only in the screening: on
+            # blind run 12's first cable (in a run whose last digits differed)
+            # the refit of strand friction with asymmetric friction took f_down
+            # to -1.26 N, and that pair was accepted.
+            if g2[e2] > SECOND_REL and all(_moved(st2.values, e) for e in (accepted[0], e2)):
                 findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
                 # Listed by how much of the validation loss each removed: the
                 # screening ranks effects one at a time, and the one chosen

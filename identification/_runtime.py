@@ -5,22 +5,48 @@ detectability)."""
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
+
+# XLA's CPU loop-fusion emitters off: on blind run 12's first cable the
+# Levenberg-Marquardt chunk compiles in 6 s instead of 9.5 (the correction's in
+# 8.2-8.8 instead of 12.4-12.8), the window simulation in 1.05 instead of 2.3,
+# and runs as fast (residuals and Jacobians equal to 4e-14 relative). XLA aborts
+# the process on a flag it does not know, so it is set only for the jaxlib
+# versions it was measured on.
+FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
+FUSION_EMITTERS_JAXLIB = ((0, 10), (0, 11))  # [from, to)
+
+
+def _jaxlib_version() -> tuple[int, ...]:
+    from importlib.metadata import version
+
+    return tuple(int(p) for p in re.findall(r"\d+", version("jaxlib"))[:2])
+
+
+def xla_flags(flags: str, jaxlib: tuple[int, ...]) -> str:
+    """`flags` (XLA_FLAGS) with the compile-time settings added where not set."""
+    out = flags.split()
+    if not any("xla_backend_optimization_level" in f for f in out):
+        out.append("--xla_backend_optimization_level=1")
+    lo, hi = FUSION_EMITTERS_JAXLIB
+    if lo <= jaxlib[:2] < hi and not any("xla_cpu_use_fusion_emitters" in f for f in out):
+        out.append(FUSION_EMITTERS_OFF)
+    return " ".join(out)
 
 
 def configure_jax(cache: bool = True) -> None:
     """float64 for fitting; LLVM at -O1, which halves compile time on CPU for the
-    same run time; with `cache`, a persistent compilation cache (TSA_JAX_CACHE,
+    same run time, and XLA's CPU fusion emitters off (`FUSION_EMITTERS_OFF`);
+    with `cache`, a persistent compilation cache (TSA_JAX_CACHE,
     'off' to disable) so that a second run skips XLA compilation. XLA reads its
     flags when the backend starts, so this must run before the first computation.
 
-    The optimisation level changes results in the last digits, and a diagnosis
-    near a decision can follow them (blind run 9's second cable: the CLI and the
+    Both settings change results in the last digits, and a diagnosis near a
+    decision can follow them (blind run 9's second cable: the CLI and the
     benchmark, at -O1 and the default level, took different correction groups),
     so whatever measures the CLI's behaviour runs under this same setting."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_backend_optimization_level=1").strip()
+    os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""), _jaxlib_version())
     import jax
 
     jax.config.update("jax_enable_x64", True)

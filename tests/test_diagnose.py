@@ -464,3 +464,29 @@ def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     assert "within what noise gives" not in words
     assert "is within what noise gives" in summary(0.0002, True)
     assert "is within what noise gives" in summary(0.021 * D.ACCEPT_REL, False)
+
+
+def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(monkeypatch):
+    """The screening's pair passed `_moved`, but its full refit is what would be
+    accepted: there both effects must stay physical. On a log with guide
+    friction asymmetric and motor Coulomb friction, each pair's refit comes
+    back with the guide friction pushing the load on its way down (f_down =
+    -0.3 N): the diagnosis keeps the first effect alone."""
+    import dataclasses
+
+    truth = {"asymmetric_friction": CASES["asymmetric_friction"], "motor_coulomb": CASES["motor_coulomb"]}
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=11, values=effects_from_public(truth)))
+    real, pairs = D._refit, []
+
+    def pushing(models, datas, free, stage, effects, *args, **kw):
+        st = real(models, datas, free, stage, effects, *args, **kw)
+        if len(effects) == 2:
+            pairs.append(effects)
+            st = dataclasses.replace(st, values={**st.values, "f_asym": st.values["f_c"] + 0.3})
+        return st
+
+    monkeypatch.setattr(D, "_refit", pushing)
+    report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
+    assert len(pairs) == 1 and set(pairs[0]) == set(truth), pairs  # the true pair was refitted
+    assert report["final"]["effects"] == [pairs[0][0]], report["summary"]
+    assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]

@@ -115,3 +115,30 @@ def test_unknown_option_values_exit_2(short_log, tmp_path, capsys):
         ["diagnose", str(short_log), "-o", str(tmp_path / "r.json"), "--substeps", "0"],
         "--substeps must be positive",
     )
+
+
+def test_compile_settings_are_added_only_where_unset_and_known():
+    from identification._runtime import FUSION_EMITTERS_JAXLIB, FUSION_EMITTERS_OFF, xla_flags
+
+    known = FUSION_EMITTERS_JAXLIB[0]
+    assert xla_flags("", known).split() == ["--xla_backend_optimization_level=1", FUSION_EMITTERS_OFF]
+    mine = "--xla_backend_optimization_level=3 --xla_cpu_use_fusion_emitters=true"
+    assert xla_flags(mine, known) == mine  # the user's own settings win
+    for unknown in ((0, 4), FUSION_EMITTERS_JAXLIB[1]):  # XLA would abort on a flag it lacks
+        assert xla_flags("--xla_dump_to=/tmp/x", unknown).split() == [
+            "--xla_dump_to=/tmp/x",
+            "--xla_backend_optimization_level=1",
+        ]
+
+
+def test_the_installed_xla_accepts_the_compile_settings():
+    # XLA aborts the process on a flag it does not know: run one computation
+    # under the CLI's settings in a fresh interpreter.
+    code = (
+        "import os; from identification._runtime import configure_jax; configure_jax(cache=False); "
+        "import jax.numpy as jnp; print(os.environ['XLA_FLAGS']); print(float(jnp.sum(jnp.arange(4.0) ** 2)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    flags, value = out.stdout.split("\n")[:2]
+    assert "--xla_backend_optimization_level=1" in flags and float(value) == 14.0
