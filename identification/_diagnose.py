@@ -288,6 +288,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
 
     y_base = base.solution
     stages = {(): Stage((), y_base, base.values, _validation(val, y_base[0], mask0))}
+    baseline = stages[()]  # the report's baseline, whatever later replaces the model without effects
     t1 = time.perf_counter()
 
     # 2. locate, on the baseline's residuals over the whole log
@@ -394,7 +395,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         n_train=n_train,
         n=n,
         log=log,
-        base=stages[()],
+        base=baseline,
         final=final,
         accepted=accepted,
         located=located,
@@ -558,8 +559,9 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
     predicts better than `final` and keeps every accepted effect physical
     (`_moved`), it becomes the catalogue model (the findings' parameters
     follow) and is returned; the correction's gains are restated over it.
-    Without effects, the baseline stays the report's baseline and only the
-    reference changes."""
+    Without effects too: the model without effects becomes the better optimum
+    (blind run 18's case 19: 10 % lower, at the noise floor), while the
+    baseline stays the report's baseline."""
     refit = _refit_without_weights(corr, final, tuple(accepted), train, val, opts, say)
     zeroed = _weights_zeroed(corr, tuple(accepted), train, val)
     say(f"the correction's fit, its weights zeroed: {100 * _gain(final.val, zeroed.val):+.1f} %")
@@ -578,8 +580,6 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
     scale = final.val["val_loss"] / best.val["val_loss"]
     corr["group_gains"] = {g: 1 - (1 - v) * scale for g, v in corr["group_gains"].items()}
     corr["gain"] = _gain(best.val, corr["val"])
-    if not accepted:
-        return final
     for f in findings:
         if f["accepted"]:
             f["params_first_fit"] = f["params"]

@@ -490,3 +490,32 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
     assert len(pairs) == 1 and set(pairs[0]) == set(truth), pairs  # the true pair was refitted
     assert report["final"]["effects"] == [pairs[0][0]], report["summary"]
     assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]
+
+
+def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(monkeypatch):
+    """No effect accepted, and the catalogue model refitted as the correction is
+    (window states free) predicts better than the baseline: that refit is the
+    final fit, as the summary says (blind run 18's case 19 reported the
+    baseline's loss as final while saying so), and the baseline stays the
+    report's baseline. On a control log, the correction forced and said to
+    clear its margin, the refit is stood in for by the baseline at half its
+    validation loss: restated over that, the correction gains nothing."""
+    import dataclasses
+
+    real = D._fit_correction
+
+    def clearing(*args, **kw):
+        return {**real(*args, **kw), "gain": 1.0}
+
+    def better(corr, final, effects, train, val, opts, say):
+        return dataclasses.replace(final, val={**final.val, "val_loss": 0.5 * final.val["val_loss"]})
+
+    monkeypatch.setattr(D, "_fit_correction", clearing)
+    monkeypatch.setattr(D, "_refit_without_weights", better)
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=12))
+    report = diagnose_log(log, "control.csv", progress=False, force_correction=True)
+    ref = report["correction"]["reference"]
+    assert ref["adopted"] and ref["source"] == "catalogue refit", ref
+    assert report["final"]["effects"] == [] and not report["correction"]["accepted"], report["summary"]
+    assert report["final"]["val_loss"] == pytest.approx(0.5 * report["baseline"]["val_loss"], rel=1e-12)
+    assert "that is the final fit" in report["summary"]
