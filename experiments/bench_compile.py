@@ -117,8 +117,9 @@ def main() -> None:
         r = result[problem]
         print(
             f"{problem}: lm_steps compiles {r['compile_lm_steps_ratio_on_off']:.2f}x faster with the emitters off, "
-            f"simulate_windows {r['compile_simulate_windows_ratio_on_off']:.2f}x; a chunk runs "
-            f"{r['run_chunk_ratio_on_off']:.2f}x as fast; sums of squares differ by {r['ssq_rel_diff']:.1e} relative"
+            f"simulate_windows {r['compile_simulate_windows_ratio_on_off']:.2f}x; a chunk takes "
+            f"{r['run_chunk_ratio_on_off']:.2f}x as long with them on; "
+            f"sums of squares differ by {r['ssq_rel_diff']:.1e} relative"
         )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=1))

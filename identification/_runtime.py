@@ -8,12 +8,12 @@ import os
 import re
 from pathlib import Path
 
-# XLA's CPU loop-fusion emitters off: on blind run 12's first cable the
-# Levenberg-Marquardt chunk compiles in 6 s instead of 9.5 (the correction's in
-# 8.2-8.8 instead of 12.4-12.8), the window simulation in 1.05 instead of 2.3,
-# and runs as fast (residuals and Jacobians equal to 4e-14 relative). XLA aborts
-# the process on a flag it does not know, so it is set only for the jaxlib
-# versions it was measured on.
+# XLA's CPU fusion emitters off (`experiments/bench_compile.py`, at -O1): the
+# Levenberg-Marquardt chunk compiles 1.6x faster on the baseline's problem and
+# 1.4x on the correction's, the window simulation 2.1x and 2.0x, and a chunk
+# runs as fast (sums of squares equal to 2e-11 relative). XLA aborts the
+# process on a flag it does not know, so it is set only for the jaxlib
+# versions it was measured on (0.10.2).
 FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
 FUSION_EMITTERS_JAXLIB = ((0, 10), (0, 11))  # [from, to)
 

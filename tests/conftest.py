@@ -1,6 +1,14 @@
-"""Tests run in float64 (diffrax's practice): enable it before anything compiles."""
+"""Tests run in float64 (diffrax's practice), under the command line's XLA
+settings (`identification._runtime.xla_flags`: what the diagnosis tests pin is
+the CLI's behaviour, and it compiles faster): both set before anything compiles."""
 
-import jax
+import os
+
+from identification._runtime import _jaxlib_version, xla_flags
+
+os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""), _jaxlib_version())
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
