@@ -559,9 +559,9 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
     predicts better than `final` and keeps every accepted effect physical
     (`_moved`), it becomes the catalogue model (the findings' parameters
     follow) and is returned; the correction's gains are restated over it.
-    Without effects too: the model without effects becomes the better optimum
-    (blind run 18's case 19: 10 % lower, at the noise floor), while the
-    baseline stays the report's baseline."""
+    Without effects too: the better optimum becomes the model without effects
+    and the final fit (blind run 18's case 19: 10 % lower, at the noise
+    floor), while the report's baseline stays the first fit."""
     refit = _refit_without_weights(corr, final, tuple(accepted), train, val, opts, say)
     zeroed = _weights_zeroed(corr, tuple(accepted), train, val)
     say(f"the correction's fit, its weights zeroed: {100 * _gain(final.val, zeroed.val):+.1f} %")

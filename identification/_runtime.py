@@ -24,8 +24,10 @@ def _jaxlib_version() -> tuple[int, ...]:
     return tuple(int(p) for p in re.findall(r"\d+", version("jaxlib"))[:2])
 
 
-def xla_flags(flags: str, jaxlib: tuple[int, ...]) -> str:
-    """`flags` (XLA_FLAGS) with the compile-time settings added where not set."""
+def xla_flags(flags: str, jaxlib: tuple[int, ...] | None = None) -> str:
+    """`flags` (XLA_FLAGS) with the compile-time settings added where not set,
+    for `jaxlib` (major, minor; default: the installed one)."""
+    jaxlib = _jaxlib_version() if jaxlib is None else jaxlib
     out = flags.split()
     if not any("xla_backend_optimization_level" in f for f in out):
         out.append("--xla_backend_optimization_level=1")
@@ -46,7 +48,7 @@ def configure_jax(cache: bool = True) -> None:
     decision can follow them (blind run 9's second cable: the CLI and the
     benchmark, at -O1 and the default level, took different correction groups),
     so whatever measures the CLI's behaviour runs under this same setting."""
-    os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""), _jaxlib_version())
+    os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""))
     import jax
 
     jax.config.update("jax_enable_x64", True)

@@ -4,9 +4,9 @@ the CLI's behaviour, and it compiles faster): both set before anything compiles.
 
 import os
 
-from identification._runtime import _jaxlib_version, xla_flags
+from identification._runtime import xla_flags
 
-os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""), _jaxlib_version())
+os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""))
 
 import jax  # noqa: E402
 

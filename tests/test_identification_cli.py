@@ -142,3 +142,6 @@ def test_the_installed_xla_accepts_the_compile_settings():
     assert out.returncode == 0, out.stderr[-2000:]
     flags, value = out.stdout.split("\n")[:2]
     assert "--xla_backend_optimization_level=1" in flags and float(value) == 14.0
+    from identification._runtime import FUSION_EMITTERS_OFF, xla_flags
+
+    assert (FUSION_EMITTERS_OFF in flags) == (FUSION_EMITTERS_OFF in xla_flags(""))  # as this jaxlib is gated
