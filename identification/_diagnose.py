@@ -350,7 +350,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             # blind run 12's first cable (in a run whose last digits differed)
             # the refit of strand friction with asymmetric friction took f_down
             # to -1.26 N, and that pair was accepted.
-            if g2[e2] > SECOND_REL and all(_moved(st2.values, e) for e in (accepted[0], e2)):
+            if g2[e2] > SECOND_REL and _physical(st2):
                 findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
                 # Listed by how much of the validation loss each removed: the
                 # screening ranks effects one at a time, and the one chosen
@@ -501,11 +501,12 @@ def _without(corr: dict, effect: str, rest: Stage, catalogue: Problem, opts) -> 
     """The correction `corr` refitted with `effect` switched off (its parameters
     held at their values in `rest`, the catalogue model without it, a point of
     the problem `catalogue`): on the correction's own reweighted problem, from
-    its solution, CORRECTION_STEPS steps. Returned as `_fit_correction` returns a correction, on `rest`. Blind
-    runs 12-14 refitted it first on the catalogue model's noise levels, then
-    reweighted and refitted again, as the correction itself is fitted: twice
-    the steps (on blind run 12's first cable, 52 s of its 155), for a test that
-    only compares the two on the validation span."""
+    its solution, CORRECTION_STEPS steps. Returned as `_fit_correction`
+    returns a correction, on `rest`. Blind runs 12-14 refitted it first on
+    the catalogue model's noise levels, then reweighted and refitted again, as
+    the correction itself is fitted: twice the steps (on blind run 12's first
+    cable, 52 s of its 155), for a test that only compares the two on the
+    validation span."""
     names = _own((effect,))
     train, val = corr["train"], corr["val_problem"]
     off = {k: jnp.asarray(rest.values[k], train.fixed[k].dtype) for k in names}
@@ -565,7 +566,7 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
     refit = _refit_without_weights(corr, final, tuple(accepted), train, val, opts, say)
     zeroed = _weights_zeroed(corr, tuple(accepted), train, val)
     say(f"the correction's fit, its weights zeroed: {100 * _gain(final.val, zeroed.val):+.1f} %")
-    physical = [s for s in (refit, zeroed) if all(_moved(s.values, e) for e in accepted)]
+    physical = [s for s in (refit, zeroed) if _physical(s)]
     best = min(physical, key=lambda s: s.val["val_loss"]) if physical else refit
     adopted = bool(physical) and best.val["val_loss"] < final.val["val_loss"]
     corr["reference"] = {
@@ -686,6 +687,11 @@ def _moved(values: dict, effect: str) -> bool:
     if effect == "asymmetric_friction" and min(effect_to_public(effect, values).values()) < 0:
         return False
     return any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
+
+
+def _physical(stage: Stage) -> bool:
+    """Every effect of `stage` physical and not negligible at its values (`_moved`)."""
+    return all(_moved(stage.values, e) for e in stage.effects)
 
 
 def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):
