@@ -27,9 +27,11 @@ load-friction group's weights nonzero (the mask holds the other groups' at
 zero; their hats and bumps are evaluated all the same).
 
 Last, the Levenberg-Marquardt step's linear solve: QR of the damped Jacobian
-(optimistix's default, which the fits use) against Cholesky on the normal
-equations, on both problems, with the Jacobian's condition number (why the
-fits keep QR: `identification/_fit.py::_lm`). Synthetic rig, not a real one.
+(optimistix's default), the same QR with the window nuisances eliminated
+window by window (`identification/_window_qr.py`, which the fits use) and
+Cholesky on the normal equations, on both problems, with the Jacobian's
+condition number (why the fits keep QR: `identification/_fit.py::_lm`).
+Synthetic rig, not a real one.
 """
 
 from __future__ import annotations
@@ -70,7 +72,8 @@ from identification._diagnose import (  # noqa: E402
     correction_problems,
     group_masks,
 )
-from identification._fit import DEFAULT_OPTIONS, initial_point, residuals, structured_residuals  # noqa: E402
+from identification._fit import DEFAULT_OPTIONS, active_basis, initial_point, residuals, structured_residuals  # noqa: E402
+from identification._window_qr import WindowQR  # noqa: E402
 from tsa_jax._effects import OMEGA_EPS, V_EPS  # noqa: E402
 from tsa_jax.logs import read_log  # noqa: E402
 
@@ -193,11 +196,11 @@ def library_vs_plain():
 correction_library = library_vs_plain()
 
 
-def qr_vs_normal():
-    """`--steps` LM steps by optimistix's QR of the damped Jacobian against
-    Cholesky on the normal equations (`lineax.Normal`), on the baseline's
-    problem and the correction's, with the Jacobian's condition number there
-    (all columns, then each scaled to unit norm; zero ones dropped)."""
+def linear_solvers():
+    """`--steps` LM steps by optimistix's QR of the damped Jacobian, by
+    `WindowQR` and by Cholesky on the normal equations (`lineax.Normal`), on
+    the baseline's problem and the correction's, with the Jacobian's condition
+    number there (all columns, then each scaled to unit norm; zero ones dropped)."""
     out = {}
     for tag, q, y in (("baseline", train, y0), ("correction", eqx.tree_at(lambda q: q.mask, cp.train, mask_c), y_c)):
         Jz, Jnu = struct_jac(y, q)
@@ -206,15 +209,21 @@ def qr_vs_normal():
         s_all = np.linalg.svd(J[:, norms > 0], compute_uv=False)
         s_unit = np.linalg.svd(J[:, norms > 0] / norms[norms > 0], compute_uv=False)
         row = {"cond": float(s_all[0] / s_all[-1]), "cond_columns_scaled": float(s_unit[0] / s_unit[-1])}
-        for name, ls in (("qr", lx.QR()), ("normal_cholesky", lx.Normal(lx.Cholesky()))):
+        by = (
+            ("qr", lx.QR()),
+            ("window_qr", WindowQR(int(q.weight.size), active_basis(q, q.mask.dtype))),
+            ("normal_cholesky", lx.Normal(lx.Cholesky())),
+        )
+        for name, ls in by:
             t, (_, ssq, steps) = best_of(solver(lambda y, q: structured_residuals(y, q), ls), y, q)
             row |= {f"lm_{name}_s": t, f"ssq_{name}": float(ssq), f"steps_{name}": int(steps)}
+        row["lm_speedup_window_qr"] = row["lm_qr_s"] / row["lm_window_qr_s"]
         row["lm_speedup_normal"] = row["lm_qr_s"] / row["lm_normal_cholesky_s"]
         out[tag] = row
     return out
 
 
-linear_solver = qr_vs_normal()
+linear_solver = linear_solvers()
 
 out = {
     "log": str(args.log.name),

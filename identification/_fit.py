@@ -29,6 +29,7 @@ import tsa_jax as T
 from ._data import LogData, Windows, cut_windows
 from ._model import FitModel
 from ._progress import Progress
+from ._window_qr import WindowQR
 
 DIVERGED = 1e3  # residual (in noise standard deviations) of a non-finite output
 CHUNK = 5  # optimiser steps per compiled call
@@ -155,6 +156,19 @@ def residuals(y, problem: Problem):
     return jnp.concatenate([r, problem.prior * problem.mask * z, barrier])
 
 
+def active_basis(problem: Problem, dtype):
+    """(K, F) rows e_idx of the first K active parameters (K = `problem.columns`,
+    padded with zero rows; NaN if more than K are active); the identity when
+    every column is taken."""
+    F = len(problem.free)
+    K = F if problem.columns is None else min(problem.columns, F)
+    if K == F:
+        return jnp.eye(F, dtype=dtype)
+    on = problem.mask > 0
+    basis = jax.nn.one_hot(jnp.nonzero(on, size=K, fill_value=F)[0], F, dtype=dtype)
+    return jnp.where(jnp.sum(on) > K, jnp.nan, basis)
+
+
 def _columns(y, problem: Problem):
     """Residuals and their derivative columns, by one vmapped forward pass: one
     column per global parameter, and one per nuisance coordinate n taken in every
@@ -172,13 +186,8 @@ def _columns(y, problem: Problem):
     the program, and every process would compile the fits again)."""
     z, nu = y
     F = z.shape[0]
-    K = F if problem.columns is None else min(problem.columns, F)
-    if K < F:
-        on = problem.mask > 0
-        basis = jax.nn.one_hot(jnp.nonzero(on, size=K, fill_value=F)[0], F, dtype=z.dtype)
-        basis = jnp.where(jnp.sum(on) > K, jnp.nan, basis)
-    else:
-        basis = jnp.eye(F, dtype=z.dtype)
+    basis = active_basis(problem, z.dtype)
+    K = basis.shape[0]
     if nu is None:
         tz, tnu = basis, None
     else:
@@ -241,19 +250,25 @@ def _with_aux(y, problem: Problem):
     return structured_residuals(y, problem), None
 
 
-def _lm(rtol: float, atol: float):
-    # The damped step by optimistix's default, QR of [J; sqrt(lam) I]. Cholesky
-    # on the normal equations (lineax.Normal) makes a step 1.4-2x cheaper, but
-    # cond(J) at the start reaches 8e15 (1e9 with its columns scaled; both in
-    # bench_jacobian.py), and on blind run 12's first cable the correction's
-    # refits then took more steps to higher sums of squares (5912 against
-    # 5086), and the diagnosis was no faster.
-    return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+def _lm(problem: Problem, rtol: float, atol: float):
+    # The damped step by QR of [J; sqrt(lam) I], as optimistix's default, with
+    # the window nuisances eliminated window by window and the held parameters
+    # left out (`WindowQR`: the same solution; 10 steps 1.7x faster on the
+    # example's baseline problem, 1.6x on the correction's, bench_jacobian.py).
+    # Cholesky on the normal equations (lineax.Normal) is about as fast, but
+    # cond(J) at the start reaches 8e15 (1e9 with its columns scaled), and on
+    # blind run 12's first cable the correction's refits then took more steps
+    # to higher sums of squares (5912 against 5086).
+    return optx.LevenbergMarquardt(
+        rtol=rtol,
+        atol=atol,
+        linear_solver=WindowQR(int(problem.weight.size), active_basis(problem, problem.mask.dtype)),
+    )
 
 
 def _lm_state(problem: Problem, y, rtol: float, atol: float):
     f_struct = jax.eval_shape(lambda yy: residuals(yy, problem), y)
-    state = _lm(rtol, atol).init(_with_aux, y, problem, {}, f_struct, None, frozenset())
+    state = _lm(problem, rtol, atol).init(_with_aux, y, problem, {}, f_struct, None, frozenset())
     return eqx.partition(state, eqx.is_array)
 
 
@@ -271,7 +286,7 @@ def lm_steps(problem: Problem, y, state, rtol: float, atol: float, n_steps: int)
     pending trial point) carries over between calls: restarting the solver every
     chunk would throw its radius away and, on a hard start, reject every step.
     Only its arrays cross the call; the static part (traced functions) is rebuilt."""
-    solver = _lm(rtol, atol)
+    solver = _lm(problem, rtol, atol)
     static = _lm_state(problem, y, rtol, atol)[1]
     full = lambda dyn: eqx.combine(dyn, static)  # noqa: E731
 
