@@ -21,7 +21,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._candidates import _init_masks, _sensitivities, _step_masks
+from ._candidates import _init_masks, _step_masks, score_problem
 from ._correction import _linearise
 from ._fit import CHUNK, Problem, _sum_squares, jacobian, lm_init, lm_steps, predict, simulate_windows
 
@@ -91,8 +91,9 @@ def schedule(
     """Queue, in the order the diagnosis needs them: the window outputs and the
     validation prediction, the score test, the vmapped candidate fit over
     `n_masks` masks, and (if given: `CorrectionProblems`) the learned
-    correction's Gauss-Newton pieces and its full refit's Levenberg-Marquardt
-    steps (at `lm_tol` = (rtol, atol) of the fit options). Arguments mirror the
+    correction's Gauss-Newton pieces ("correction") and its full refit's
+    Levenberg-Marquardt steps ("correction refit", at `lm_tol` = (rtol, atol)
+    of the fit options). Arguments mirror the
     later calls exactly (same pytree structure, shapes, dtypes and static values)."""
     z, nu = y0
     F = len(train.free)
@@ -103,8 +104,7 @@ def schedule(
         _compile(predict, val, z)
 
     def score():
-        _compile(jacobian, y0, train)
-        _compile(_sensitivities, train, y0, masks, jnp.asarray(np.eye(F)[:n_masks]))
+        _compile(jacobian, y0, score_problem(train))
 
     def candidates():
         p = eqx.tree_at(lambda q: q.nu_fixed, train, nu)
@@ -116,15 +116,19 @@ def schedule(
     ahead.submit("score", score)
     ahead.submit("candidates", candidates)
     if correction is not None:
+        c = correction
 
-        def learned():
-            c = correction
+        def groups():
             _compile(_linearise, c.train, c.z0, nu)
             _compile(_sum_squares, c.train, (c.z0, nu))
-            _compile(simulate_windows, c.train, c.z0, nu)
             _compile(predict, c.val, c.z0)
+
+        def refit():
             # the chosen group's full refit (`_minimise`: window states free too)
             y = (c.z0, nu)
             _compile(lm_steps, c.train, y, lm_init(c.train, y, *lm_tol), *lm_tol, CHUNK)
+            _compile(simulate_windows, c.train, c.z0, nu)
 
-        ahead.submit("correction", learned)
+        # two jobs: the groups' held fits run while the refit's steps compile
+        ahead.submit("correction", groups)
+        ahead.submit("correction refit", refit)

@@ -11,39 +11,47 @@ it. Effects bounded below by zero count only when the score points up.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._fit import Problem, check_columns, chunk_settled, jacobian, lm_init, lm_steps, residuals
+from ._fit import Problem, check_columns, chunk_settled, jacobian, lm_init, lm_steps, residuals, values_of
 
 
 def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dict[str, bool]) -> dict[str, float]:
-    """Robust score z per effect (name -> z), at the baseline solution `y`."""
+    """Robust score z per effect (name -> z), at the baseline solution `y`,
+    where every effect's parameter is at its held value."""
     z, nu = y
     n_data = int(np.prod(problem.weight.shape))
     W = problem.weight.shape[0]
     r = np.asarray(residuals(y, problem))[:n_data]
-    check_columns(problem)
-    jac = jacobian(y, problem)
+    names = list(effect_index)
+    cols = [effect_index[n] for n in names]
+    # One Jacobian with every effect's column free: at y each effect sits at
+    # its held value, so the model is the baseline's and column e is the
+    # sensitivity to effect e alone (one compiled program, not two).
+    every = np.asarray(problem.mask).copy()
+    every[cols] = 1.0
+    p_all = score_problem(eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(every, problem.mask.dtype)))
+    at = values_of(p_all, z)
+    moved = [
+        n for n, k in zip(names, cols, strict=True) if float(at[problem.free[k]]) != problem.fixed[problem.free[k]]
+    ]
+    if moved:
+        raise ValueError(f"score test away from the held values of {moved}")
+    jac = jacobian(y, p_all)
+    Jz = np.asarray(jac[0])[:n_data]
     active = np.asarray(problem.mask) > 0
-    A = np.concatenate([np.asarray(jac[0])[:n_data][:, active], np.asarray(jac[1])[:n_data].reshape(n_data, -1)], 1)
+    A = np.concatenate([Jz[:, active], np.asarray(jac[1])[:n_data].reshape(n_data, -1)], 1)
     scale = np.linalg.norm(A, axis=0)
     keep = scale > 1e-12 * max(scale.max(), 1e-300)
     Q, R_, _ = _qr_basis(A[:, keep] / scale[keep])
-    names = list(effect_index)
-    masks = []
-    for n in names:
-        m = np.asarray(problem.mask).copy()
-        m[effect_index[n]] = 1.0
-        masks.append(m)
-    masks = jnp.asarray(np.stack(masks))
-    units = jnp.asarray(np.eye(len(problem.free))[[effect_index[n] for n in names]])
-    sens = np.asarray(_sensitivities(problem, y, masks, units))[:, :n_data]
     out = {}
-    for k, n in enumerate(names):
-        s = sens[k]
+    for n, k in zip(names, cols, strict=True):
+        s = Jz[:, k]
         st = s - Q @ (Q.T @ s)
         g = st * r
         denom = np.sqrt(np.sum(g.reshape(W, -1).sum(axis=1) ** 2))
@@ -57,20 +65,16 @@ def score_test(problem: Problem, y, effect_index: dict[str, int], one_sided: dic
     return out
 
 
+def score_problem(problem: Problem) -> Problem:
+    """The problem whose `jacobian` the score test takes (every column)."""
+    return dataclasses.replace(problem, columns=None)
+
+
 def _qr_basis(A):
     Q, R_ = np.linalg.qr(A)
     d = np.abs(np.diag(R_))
     good = d > 1e-10 * max(d.max(), 1e-300)
     return Q[:, good], R_, good
-
-
-@eqx.filter_jit
-def _sensitivities(problem: Problem, y, masks, units):
-    def one(mask, unit):
-        p = eqx.tree_at(lambda q: q.mask, problem, mask)
-        return jax.jvp(lambda zz: residuals((zz, y[1]), p), (y[0],), (unit,))[1]
-
-    return jax.vmap(one)(masks, units)
 
 
 @eqx.filter_jit

@@ -371,7 +371,10 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     if allow_correction and (strongest > STRUCTURE_Z or force_correction):
         say(f"structured residual remains (z = {strongest:.1f}): fitting a learned correction")
         ahead.wait("correction")
-        correction = _fit_correction(log, accepted, final, free, opts, n_train, n, base.sigma, say)
+        refit_compiled = lambda: ahead.wait("correction refit")  # noqa: E731
+        correction = _fit_correction(
+            log, accepted, final, free, opts, n_train, n, base.sigma, say, before_refit=refit_compiled
+        )
         if correction["gain"] > CORRECTION_REL:
             # restated over the catalogue model refitted the same way, and
             # accepted only if it still clears the margin there
@@ -830,9 +833,12 @@ def group_masks(cp: CorrectionProblems, n_free: int, groups=GROUPS) -> np.ndarra
     )
 
 
-def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS):
+def _fit_correction(
+    log, accepted, final: Stage, free, opts, n_train, n, sigma, say, groups=GROUPS, before_refit=lambda: None
+):
     """The learned correction on top of `final` (the model with `accepted`): each
-    of `groups` fitted, the best refitted in full."""
+    of `groups` fitted, the best refitted in full (`before_refit()` first: the
+    wait for its compilation)."""
     cp = correction_problems(log, free, final.values, accepted, opts, n_train, n, sigma)
     report = lambda g, it, q: say(f"correction {groups[g]}: step {it}, sum of squares {q:.6g}")  # noqa: E731
     # One candidate per feature group (load or shaft; static or friction-like);
@@ -865,6 +871,7 @@ def _fit_correction(log, accepted, final: Stage, free, opts, n_train, n, sigma, 
     # zero it found the cable, 95 %); the others from their held fits.
     tries = [(k, tag, cp.z0 if tag else zs[k]) for k, tag in refit_starts(ssqs, gains)]
     refits = []
+    before_refit()
     for g, tag, z in tries:
         what = f"the correction ({groups[g]}{tag})"
         refits.append((g, *_full_refit(cp.train, masks[g], (z, nu0), opts, f"correction refit{tag}", what)))
