@@ -367,6 +367,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     correction = final_corr = None
     t4 = time.perf_counter()
     _, left_series, left_patterns = loc(final.y, accepted)
+    left_of = final  # the model whose residuals left_series holds
     strongest = max((abs(p.z) for p in left_patterns), default=0.0)
     if allow_correction and (strongest > STRUCTURE_Z or force_correction):
         say(f"structured residual remains (z = {strongest:.1f}): fitting a learned correction")
@@ -430,6 +431,8 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         from ._plots_diagnose import plot_correction, plot_diagnosis
 
         after = left_series
+        if not final_corr and final is not left_of:  # a refit adopted (_against_refit)
+            after = loc(final.y, accepted)[1]
         if final_corr:
             st_t, st_v = final_corr["starts"]
             after = _series(

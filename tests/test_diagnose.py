@@ -492,30 +492,44 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
     assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]
 
 
-def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(monkeypatch):
+def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(monkeypatch, tmp_path):
     """No effect accepted, and the catalogue model refitted as the correction is
     (window states free) predicts better than the baseline: that refit is the
     final fit, as the summary says (blind run 18's case 19 reported the
-    baseline's loss as final while saying so), and the baseline stays the
-    report's baseline. On a control log, the correction forced and said to
-    clear its margin, the refit is stood in for by the baseline at half its
+    baseline's loss as final while saying so), the baseline stays the
+    report's baseline, and the plots' "after" residuals are the refit's. On a
+    control log, the correction forced and said to clear its margin, the
+    refit is stood in for by the baseline with 5 % more resistance at half its
     validation loss: restated over that, the correction gains nothing."""
     import dataclasses
 
-    real = D._fit_correction
+    import identification._plots_diagnose as P
+
+    real, real_plot, seen = D._fit_correction, P.plot_diagnosis, {}
 
     def clearing(*args, **kw):
         return {**real(*args, **kw), "gain": 1.0}
 
     def better(corr, final, effects, train, val, opts, say):
-        return dataclasses.replace(final, val={**final.val, "val_loss": 0.5 * final.val["val_loss"]})
+        z, nu = final.y
+        y = (z.at[train.free.index("R")].add(0.05), nu)
+        return dataclasses.replace(final, y=y, val={**final.val, "val_loss": 0.5 * final.val["val_loss"]})
+
+    def spy(plots, log, states, before, after, *a, **kw):
+        seen.update(before=before, after=after)
+        return real_plot(plots, log, states, before, after, *a, **kw)
 
     monkeypatch.setattr(D, "_fit_correction", clearing)
     monkeypatch.setattr(D, "_refit_without_weights", better)
+    monkeypatch.setattr(P, "plot_diagnosis", spy)
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=12))
-    report = diagnose_log(log, "control.csv", progress=False, force_correction=True)
+    report = diagnose_log(log, "control.csv", progress=False, force_correction=True, plots=tmp_path)
     ref = report["correction"]["reference"]
     assert ref["adopted"] and ref["source"] == "catalogue refit", ref
     assert report["final"]["effects"] == [] and not report["correction"]["accepted"], report["summary"]
     assert report["final"]["val_loss"] == pytest.approx(0.5 * report["baseline"]["val_loss"], rel=1e-12)
     assert "that is the final fit" in report["summary"]
+    # before: the baseline's residuals; after: the refit's, 5 % more resistance
+    scored = np.isfinite(seen["before"])
+    assert np.array_equal(scored, np.isfinite(seen["after"]))
+    assert np.max(np.abs(seen["after"][scored] - seen["before"][scored])) > 0
