@@ -2,11 +2,13 @@
 candidate at once (one compiled, vmapped Levenberg-Marquardt over effect masks).
 
 Score test: at the baseline optimum, the sensitivity s_e of the residuals to an
-effect's parameter (one Jacobian-vector product), with what the baseline's own
-parameters and nuisances could absorb projected out, s~ = (I - P_A) s_e. The
-statistic z_e = s~^T r / sqrt(sum_w (s~_w^T r_w)^2) is the cluster-robust score
-over windows: large |z_e| says the residual leans the way the effect would move
-it. Effects bounded below by zero count only when the score points up.
+effect's parameter (its column of one forward-mode Jacobian in which every
+effect is free: at their held values the model is the baseline's), with what
+the baseline's own parameters and nuisances could absorb projected out,
+s~ = (I - P_A) s_e. The statistic z_e = s~^T r / sqrt(sum_w (s~_w^T r_w)^2)
+is the cluster-robust score over windows: large |z_e| says the residual leans
+the way the effect would move it. Effects bounded below by zero count only
+when the score points up.
 """
 
 from __future__ import annotations

@@ -123,13 +123,18 @@ def run_host(*args, timeout=60):
     return subprocess.run(list(args), capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
-def wait_rows(log: Path, n: int, timeout=30.0):
+def wait_rows(log: Path, n: int, timeout=30.0, host=None):
+    """Until `log` has `n` rows; a `host` process that exits first, or the
+    timeout, fails with what the host said (its exit status and stderr)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if log.exists() and log.read_bytes().count(b"\n") > n:
             return
+        if host is not None and host.poll() is not None:
+            raise AssertionError(f"the host exited ({host.returncode}) before {n} rows: {host.stderr.read()}")
         time.sleep(0.02)
-    raise AssertionError(f"the host wrote fewer than {n} rows in {timeout} s")
+    rows = log.read_bytes().count(b"\n") if log.exists() else None
+    raise AssertionError(f"the host wrote fewer than {n} rows in {timeout} s ({rows} rows; log exists: {log.exists()})")
 
 
 def is_subsequence(small, big):
@@ -232,7 +237,7 @@ def test_host_sigkill_watchdog_zeroes_motor_within_50_ms(emulator, controller, t
     log = tmp_path / "run.csv"
     host = subprocess.Popen(host_args(emu, controller, log, 30), cwd=ROOT, stderr=subprocess.PIPE, text=True)
     try:
-        wait_rows(log, 60)
+        wait_rows(log, 60, host=host)
         host.send_signal(signal.SIGKILL)
         host.wait(5)
     finally:
@@ -333,7 +338,7 @@ def test_sigterm_stops_safely(emulator, controller, tmp_path):
     emu = emulator(*NOISY)
     log = tmp_path / "run.csv"
     host = subprocess.Popen(host_args(emu, controller, log, 30), cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    wait_rows(log, 60)
+    wait_rows(log, 60, host=host)
     host.send_signal(signal.SIGTERM)
     err = host.communicate(timeout=10)[1]
     assert host.returncode == 128 + signal.SIGTERM
