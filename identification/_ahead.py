@@ -89,12 +89,13 @@ def schedule(
     lm_tol=(1e-4, 1e-4),
 ):
     """Queue, in the order the diagnosis needs them: the window outputs and the
-    validation prediction, the score test, the vmapped candidate fit over
-    `n_masks` masks, and (if given: `CorrectionProblems`) the learned
-    correction's Gauss-Newton pieces ("correction") and its full refit's
-    Levenberg-Marquardt steps ("correction refit", at `lm_tol` = (rtol, atol)
-    of the fit options). Arguments mirror the
-    later calls exactly (same pytree structure, shapes, dtypes and static values)."""
+    validation prediction, the score test (one Jacobian, `score_problem`), the
+    vmapped candidate fit over `n_masks` masks, and (if given:
+    `CorrectionProblems`) the learned correction's Gauss-Newton pieces
+    ("correction") and its full refit's Levenberg-Marquardt steps ("correction
+    refit", at `lm_tol` = (rtol, atol) of the fit options). Arguments mirror
+    the later calls exactly (same pytree structure, shapes, dtypes and static
+    values)."""
     z, nu = y0
     F = len(train.free)
     masks = jnp.asarray(np.ones((n_masks, F)))
