@@ -469,7 +469,8 @@ def _withdraw(accepted, stages, corr, findings, train: Problem, opts, say):
     """Backward elimination once the learned correction is in: a catalogue effect
     that adds less than SECOND_REL to the validation loss on top of it is
     withdrawn (its finding says so), and the correction refitted without it
-    (`_without`); effects the correction's group could represent (REPRESENTS) are not tested.
+    (`_without`); effects the correction's group could represent (REPRESENTS) are not tested,
+    and a trial whose refit leaves another accepted effect unphysical is not taken.
     Without this, the catalogue stage's take on part of an unlisted mechanism
     stayed in the diagnosis: on each of the four cables of blind runs 6 and 7,
     radius growth, asymmetric friction or the stiffening was named first."""
@@ -487,7 +488,14 @@ def _withdraw(accepted, stages, corr, findings, train: Problem, opts, say):
         for f in findings:
             if f["effect"] in adds and f["accepted"]:
                 f["gain_over_correction"] = adds[f["effect"]]
-        e = min(adds, key=adds.get)
+        # A trial whose refit leaves another accepted effect unphysical is no
+        # model to withdraw to, as a pair's refit is no model to accept (_moved).
+        fit = {k: a for k, a in adds.items() if all(_moved(trials[k]["values"], r) for r in trials[k]["effects"])}
+        for k in (k for k in adds if k not in fit):
+            say(f"without {k}, the correction's refit leaves {', '.join(trials[k]['effects'])} unphysical: kept")
+        if not fit:
+            break
+        e = min(fit, key=fit.get)
         say(f"{e} adds {100 * adds[e]:+.2f} % on top of the learned correction")
         if adds[e] > SECOND_REL:
             break

@@ -533,3 +533,39 @@ def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(mon
     scored = np.isfinite(seen["before"])
     assert np.array_equal(scored, np.isfinite(seen["after"]))
     assert np.max(np.abs(seen["after"][scored] - seen["before"][scored])) > 0
+
+
+def test_a_withdrawal_whose_refit_leaves_another_effect_unphysical_is_not_taken(monkeypatch):
+    """Two effects accepted under the correction: without guide friction the
+    correction's refit would predict better, but with the motor's Coulomb
+    friction negative there, so guide friction stays; without the motor's
+    friction the refit is physical but worse by more than the margin, so
+    that stays too. Unpatched, guide friction would be withdrawn (checked by
+    the trial with the motor's friction physical)."""
+    both = ("asymmetric_friction", "motor_coulomb")
+    base = {"f_c": 0.4, **{n: 0.0 for e in both for n in D.EFFECTS[e].internal}}
+
+    def trial(tau_c, loss):
+        def without(corr, effect, rest, catalogue, opts):
+            rest_effects = tuple(a for a in both if a != effect)
+            values = {**base, "tau_c": tau_c} if effect == "asymmetric_friction" else {**base, "f_asym": 0.3}
+            return {"val": {"val_loss": loss[effect]}, "values": values, "effects": rest_effects, "accepted": False}
+
+        return without
+
+    corr = {"groups": {"load_static": {}}, "val": {"val_loss": 1.0}, "effects": both, "accepted": True}
+    loss = {"asymmetric_friction": 0.9, "motor_coulomb": 1.5}
+    said = []
+    monkeypatch.setattr(D, "_without", trial(-0.004, loss))
+    findings = [{"effect": e, "accepted": True} for e in both]
+    stages = {("motor_coulomb",): None, ("asymmetric_friction",): None, (): None}  # what _without is handed
+    kept, out = D._withdraw(both, stages, dict(corr), findings, None, None, said.append)
+    assert kept == both and out["effects"] == both, said
+    assert any("leaves motor_coulomb unphysical: kept" in m for m in said), said
+    assert all(f["accepted"] for f in findings)
+    # the same trial with the motor's friction physical: guide friction goes
+    monkeypatch.setattr(D, "_without", trial(0.004, loss))
+    findings = [{"effect": e, "accepted": True} for e in both]
+    kept, _ = D._withdraw(both, stages, dict(corr), findings, None, None, said.append)
+    assert kept == ("motor_coulomb",)
+    assert [f["effect"] for f in findings if not f["accepted"]] == ["asymmetric_friction"]
