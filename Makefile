@@ -18,11 +18,16 @@ demo: $(STAMP)
 	rm -rf demo_out
 	$(PY) -m identification diagnose examples/example.csv -o demo_out/report.json --plots demo_out
 
+# The real-time HIL loops run alone, after the rest: beside the compiling
+# workers they missed deadlines now and then (three in session 8; two in
+# session 17, once the suite's faster fits left them beside other compiles).
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow and not realtime"
+	$(PY) -m pytest -q -m "realtime and not slow"
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup -m ""
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not realtime"
+	$(PY) -m pytest -q -m realtime
 
 bench: $(STAMP)
 	$(PY) experiments/bench_sim.py

@@ -25,10 +25,10 @@ HOST = [sys.executable, str(ROOT / "tests" / "hil_doubles.py"), "run"]
 sys.path.insert(0, str(ROOT / "tests"))
 from hil_doubles import write_test_double  # noqa: E402
 
-# Real-time loops: in the diagnosis tests' xdist group, so that they run after
-# them on that worker, never beside them (under that load, in session 8, three
-# of them missed deadlines in the full suite and passed alone).
-pytestmark = pytest.mark.xdist_group("diagnose")
+# Real-time loops: `make test` runs them alone, after the rest (beside the
+# compiling workers, in session 8, three of them missed deadlines in the full
+# suite and passed alone).
+pytestmark = pytest.mark.realtime
 
 # This machine is a shared VM whose vCPUs are at times descheduled for tens of
 # milliseconds: runs longer than a moment would now and then trip the 50 ms

@@ -33,11 +33,11 @@ missing = [
     )
     if not ok
 ]
-# Real-time loops: in the diagnosis tests' xdist group, so that they run after
-# them on that worker, never beside them (under that load they missed deadlines).
+# Real-time loops: `make test` runs them alone, after the rest (beside the
+# compiling workers they missed deadlines).
 pytestmark = [
     pytest.mark.skipif(bool(missing), reason=f"AVR toolchain absent: no {', '.join(missing)}"),
-    pytest.mark.xdist_group("diagnose"),
+    pytest.mark.realtime,
 ]
 
 
