@@ -350,7 +350,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             # blind run 12's first cable (in a run whose last digits differed)
             # the refit of strand friction with asymmetric friction took f_down
             # to -1.26 N, and that pair was accepted.
-            if g2[e2] > SECOND_REL and _physical(st2):
+            if g2[e2] > SECOND_REL and _physical(st2.values, st2.effects):
                 findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
                 # Listed by how much of the validation loss each removed: the
                 # screening ranks effects one at a time, and the one chosen
@@ -490,7 +490,7 @@ def _withdraw(accepted, stages, corr, findings, train: Problem, opts, say):
                 f["gain_over_correction"] = adds[f["effect"]]
         # A trial whose refit leaves another accepted effect unphysical is no
         # model to withdraw to, as a pair's refit is no model to accept (_moved).
-        fit = {k: a for k, a in adds.items() if all(_moved(trials[k]["values"], r) for r in trials[k]["effects"])}
+        fit = {k: a for k, a in adds.items() if _physical(trials[k]["values"], trials[k]["effects"])}
         for k in (k for k in adds if k not in fit):
             say(f"without {k}, the correction's refit leaves {', '.join(trials[k]['effects'])} unphysical: kept")
         if not fit:
@@ -580,7 +580,7 @@ def _against_refit(corr, final: Stage, accepted, train, val, findings, opts, say
     refit = _refit_without_weights(corr, final, tuple(accepted), train, val, opts, say)
     zeroed = _weights_zeroed(corr, tuple(accepted), train, val)
     say(f"the correction's fit, its weights zeroed: {100 * _gain(final.val, zeroed.val):+.1f} %")
-    physical = [s for s in (refit, zeroed) if _physical(s)]
+    physical = [s for s in (refit, zeroed) if _physical(s.values, s.effects)]
     best = min(physical, key=lambda s: s.val["val_loss"]) if physical else refit
     adopted = bool(physical) and best.val["val_loss"] < final.val["val_loss"]
     corr["reference"] = {
@@ -703,9 +703,9 @@ def _moved(values: dict, effect: str) -> bool:
     return any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
 
 
-def _physical(stage: Stage) -> bool:
-    """Every effect of `stage` physical and not negligible at its values (`_moved`)."""
-    return all(_moved(stage.values, e) for e in stage.effects)
+def _physical(values: dict, effects) -> bool:
+    """Every one of `effects` physical and not negligible at `values` (`_moved`)."""
+    return all(_moved(values, e) for e in effects)
 
 
 def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):

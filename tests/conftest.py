@@ -49,3 +49,25 @@ def excitation():
     u = 1.6 * np.sin(2 * np.pi * 0.25 * t) + 0.6 * np.sin(2 * np.pi * 1.3 * t + 1.0)
     u += 0.4 * np.sign(np.sin(2 * np.pi * 0.7 * t)) + 0.25
     return u
+
+
+@pytest.fixture(scope="session")
+def shooting_point():
+    """A 6 s synthetic log's multiple-shooting problem (the baseline's parameters
+    but L_a, 3 windows) at its start values, the nuisances moved away from zero
+    so that every window starts somewhere of its own: (problem, values, (z, nu))."""
+    import dataclasses
+
+    from identification._fit import DEFAULT_OPTIONS, build_problem, initial_point
+    from identification._fitlogs import BASELINE_FREE, models_for, start_values
+    from tsa_jax import RigConfig
+    from tsa_jax.synth import SynthConfig, generate
+
+    log, _ = generate(SynthConfig(rig=RigConfig(spring_k_n_per_m=700.0, spring_free_x_m=-0.01), duration_s=6.0, seed=5))
+    models, datas = models_for([log])
+    values = start_values([log])
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    prob = build_problem(models, datas, free, values, dataclasses.replace(DEFAULT_OPTIONS, progress=False))[0]
+    z, nu = initial_point(prob, values)
+    nu = nu + 0.5 * jnp.asarray(np.random.default_rng(1).standard_normal(nu.shape))
+    return prob, values, (z, nu)

@@ -9,27 +9,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from identification._fit import DEFAULT_OPTIONS, build_problem, check_columns, initial_point, jacobian, residuals
+from identification._fit import check_columns, jacobian, residuals
 from identification._fit import structured_residuals as structured
-from identification._fitlogs import BASELINE_FREE, models_for, start_values
-from tsa_jax import RigConfig
-from tsa_jax.synth import SynthConfig, generate
 
 jax.config.update("jax_enable_x64", True)
 
 
 @pytest.fixture(scope="module")
-def point():
-    log, _ = generate(SynthConfig(rig=RigConfig(spring_k_n_per_m=700.0, spring_free_x_m=-0.01), duration_s=6.0, seed=5))
-    models, datas = models_for([log])
-    values = start_values([log])
-    free = tuple(n for n in BASELINE_FREE if n != "L_a")
-    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
-    prob = build_problem(models, datas, free, values, opts)[0]
-    z, nu = initial_point(prob, values)
-    # nuisances away from zero, so every window starts somewhere of its own
-    nu = nu + 0.5 * jnp.asarray(np.random.default_rng(1).standard_normal(nu.shape))
-    return prob, (z, nu)
+def point(shooting_point):
+    prob, _, y = shooting_point
+    return prob, y
 
 
 def test_structured_jacobian_equals_forward_mode_of_the_plain_residuals(point):

@@ -14,33 +14,15 @@ import optimistix as optx
 import pytest
 
 from identification._fit import (
-    DEFAULT_OPTIONS,
     _sum_squares,
     _with_aux,
     active_basis,
-    build_problem,
     initial_point,
     lm_init,
     lm_steps,
     structured_residuals,
 )
-from identification._fitlogs import BASELINE_FREE, models_for, start_values
 from identification._window_qr import WindowQR
-from tsa_jax import RigConfig
-from tsa_jax.synth import SynthConfig, generate
-
-
-@pytest.fixture(scope="module")
-def point():
-    log, _ = generate(SynthConfig(rig=RigConfig(spring_k_n_per_m=700.0, spring_free_x_m=-0.01), duration_s=6.0, seed=5))
-    models, datas = models_for([log])
-    values = start_values([log])
-    free = tuple(n for n in BASELINE_FREE if n != "L_a")
-    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
-    prob = build_problem(models, datas, free, values, opts)[0]
-    z, nu = initial_point(prob, values)
-    nu = nu + 0.5 * jnp.asarray(np.random.default_rng(1).standard_normal(nu.shape))
-    return prob, values, (z, nu)
 
 
 def _solver(prob, n_data=None):
@@ -74,8 +56,8 @@ def _flat(tree):
 
 
 @pytest.mark.parametrize("lam, held", [(1e-6, False), (1.0, False), (1e3, False), (1e-6, True), (1.0, True)])
-def test_the_step_is_the_dense_least_squares_solution(point, lam, held):
-    prob, _, y = point
+def test_the_step_is_the_dense_least_squares_solution(shooting_point, lam, held):
+    prob, _, y = shooting_point
     if held:
         prob = _held(prob)
         assert active_basis(prob, prob.mask.dtype).shape[0] < len(prob.free)
@@ -90,8 +72,8 @@ def test_the_step_is_the_dense_least_squares_solution(point, lam, held):
     np.testing.assert_allclose(_flat(got), _flat(dense), rtol=0, atol=1e-9 * scale)
 
 
-def test_held_nuisances_are_solved_by_dense_qr(point):
-    prob, _, (z, nu) = point
+def test_held_nuisances_are_solved_by_dense_qr(shooting_point):
+    prob, _, (z, nu) = shooting_point
     held = eqx.tree_at(lambda q: q.nu_fixed, prob, nu)
     op = _damped(held, (z, None), 0.1)
     b = _rhs(op, 4)
@@ -99,15 +81,15 @@ def test_held_nuisances_are_solved_by_dense_qr(point):
     np.testing.assert_allclose(_flat(got), _flat(lx.linear_solve(op, b, lx.QR()).value), rtol=1e-12)
 
 
-def test_rows_that_do_not_split_into_the_windows_are_refused(point):
-    prob, _, y = point
+def test_rows_that_do_not_split_into_the_windows_are_refused(shooting_point):
+    prob, _, y = shooting_point
     with pytest.raises(ValueError, match="do not split into 3 windows"):
         lx.linear_solve(_damped(prob, y, 1.0), _rhs(_damped(prob, y, 1.0), 5), _solver(prob, prob.weight.size + 1))
 
 
 @pytest.mark.parametrize("held", [False, True])
-def test_the_fit_takes_optimistix_default_steps(point, held):
-    prob, values, _ = point
+def test_the_fit_takes_optimistix_default_steps(shooting_point, held):
+    prob, values, _ = shooting_point
     prob = _held(prob) if held else prob
     y = initial_point(prob, values)
     _, _, ssq, _ = lm_steps(prob, y, lm_init(prob, y, 1e-4, 1e-4), 1e-4, 1e-4, 5)
