@@ -39,8 +39,9 @@ def measure(log: str, problem: str) -> dict:
     import jax
     import numpy as np
 
-    from identification._diagnose import _mask, _most_active, _problems, catalogue_models, correction_problems
+    from identification._correction_stage import correction_problems
     from identification._fit import CHUNK, DEFAULT_OPTIONS, initial_point, lm_init, lm_steps, simulate_windows
+    from identification._stage import _mask, _most_active, _problems, catalogue_models
     from tsa_jax.logs import read_log
 
     o = DEFAULT_OPTIONS

@@ -62,17 +62,11 @@ import lineax as lx  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
-import identification._diagnose as D  # noqa: E402
+import identification._correction_stage as C  # noqa: E402
 from identification._correction import FeatureLibrary, _bumps, _hats  # noqa: E402
-from identification._diagnose import (  # noqa: E402
-    _mask,
-    _most_active,
-    _problems,
-    catalogue_models,
-    correction_problems,
-    group_masks,
-)
+from identification._correction_stage import correction_problems, group_masks  # noqa: E402
 from identification._fit import DEFAULT_OPTIONS, active_basis, initial_point, residuals, structured_residuals  # noqa: E402
+from identification._stage import _mask, _most_active, _problems, catalogue_models  # noqa: E402
 from identification._window_qr import WindowQR  # noqa: E402
 from tsa_jax._effects import OMEGA_EPS, V_EPS  # noqa: E402
 from tsa_jax.logs import read_log  # noqa: E402
@@ -171,7 +165,7 @@ class PlainLibrary(FeatureLibrary):
 def library_vs_plain():
     """Jacobian and LM steps of the correction's problem, the library as it is
     against `PlainLibrary` (its own compile: the library is static)."""
-    with mock.patch.object(D, "FeatureLibrary", PlainLibrary):
+    with mock.patch.object(C, "FeatureLibrary", PlainLibrary):
         plain = correction_problems(log, free, values, (), DEFAULT_OPTIONS, n_train, n, sigma).train
     out = {}
     for tag, q in (("plain", plain), ("library", cp.train)):

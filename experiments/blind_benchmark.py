@@ -42,7 +42,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 
-from identification._diagnose import ACCEPT_REL, CORRECTION_REL, diagnose_log, validation_loss  # noqa: E402
+from identification._diagnose import diagnose_log, validation_loss  # noqa: E402
+from identification._thresholds import ACCEPT_REL, CORRECTION_REL  # noqa: E402
 from tsa_jax._effects import EFFECT_NAMES  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 

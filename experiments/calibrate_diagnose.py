@@ -6,7 +6,7 @@ Random rigs (experiments/scenarios.py) with nothing missing from the baseline;
 for each: the best candidate's validation-loss improvement, the strongest
 residual pattern left after the catalogue stage, and the improvement of the
 learned correction (forced to run). Noise alone produced these; the thresholds
-in identification/_diagnose.py sit above them (printed as suggestions). Seeds
+in identification/_thresholds.py sit above them (printed as suggestions). Seeds
 5000.. are used here only; the blind benchmark draws its own at run time.
 `--catalogue-only` skips the forced correction (about a tenth of the time per
 log), for many logs' worth of the candidates' spurious gains.
@@ -74,7 +74,7 @@ def main(argv=None):
     z = np.array([r["structure_z_final"] for r in rows])
     c = np.array([r["correction_gain"] for r in rows if r["correction_gain"] is not None])
     suggest = {
-        # five times the largest gain noise gave (identification/_diagnose.py)
+        # five times the largest gain noise gave (identification/_thresholds.py)
         "accept": float(5 * g.max()),
         "structure_z": float(1.25 * z.max()),
         "correction": float(max(1.5 * c.max(), 0.05)) if c.size else None,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from identification._correction import GROUPS, FeatureLibrary, hinge, levenberg_marquardt
-from identification._diagnose import refit_starts
+from identification._correction_stage import refit_starts
 from tsa_jax._effects import OMEGA_EPS, V_EPS
 
 X = np.linspace(0.002, 0.03, 200)

@@ -8,8 +8,15 @@ import math
 import numpy as np
 import pytest
 
+import identification._correction_stage as C
 import identification._diagnose as D
-from identification._diagnose import _moved, diagnose_log, validation_loss
+import identification._stage as S
+import identification._withdraw as W
+from identification._diagnose import diagnose_log, validation_loss
+from identification._fit import initial_point
+from identification._report import _summary
+from identification._stage import _moved
+from identification._thresholds import ACCEPT_REL
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
@@ -169,20 +176,20 @@ def test_a_right_group_ranked_second_on_training_is_refitted(monkeypatch):
     # its diagnosis did (which groups are refitted: test_correction.py).
     _cable()
     (args, kw), *_ = _CORRECTION_CALLS["cable"]
-    assert kw.get("start") is None and len(kw.get("groups", D.GROUPS)) == len(D.GROUPS)
-    real = D.fit_groups
+    assert kw.get("start") is None and len(kw.get("groups", C.GROUPS)) == len(C.GROUPS)
+    real = C.fit_groups
 
     def ranked_wrong(problem, masks, z0, nu, **kw):
         zs, ssqs = real(problem, masks, z0, nu, **kw)
         ssqs = np.array(ssqs)
         honest = int(np.argmin(ssqs))
-        ssqs[D.GROUPS.index("shaft_static")] = ssqs.min() - 1.0
-        ranked.append(D.GROUPS[honest])
+        ssqs[C.GROUPS.index("shaft_static")] = ssqs.min() - 1.0
+        ranked.append(C.GROUPS[honest])
         return zs, ssqs
 
     ranked = []
-    monkeypatch.setattr(D, "fit_groups", ranked_wrong)
-    corr = D._fit_correction(*args, **kw)
+    monkeypatch.setattr(C, "fit_groups", ranked_wrong)
+    corr = C._fit_correction(*args, **kw)
     assert ranked and ranked[0] != "shaft_static", ranked  # the ranking was made wrong
     assert corr["gain"] > 0.3, corr["gain"]
     assert list(corr["groups"]) == ["load_static"], corr["groups"]
@@ -277,7 +284,7 @@ def _catalogue_start(seed):
     from identification._fit import DEFAULT_OPTIONS
 
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=seed))
-    models, datas, values0, free = D.catalogue_models(log)
+    models, datas, values0, free = S.catalogue_models(log)
     opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
     n = len(log)
     return log, models, datas, values0, free, opts, n, int(round(0.7 * n)), np.stack([d.sigma for d in datas])
@@ -294,11 +301,11 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     import jax.numpy as jnp
 
     log, models, datas, values0, free, opts, n, n_train, sigma = _catalogue_start(21)
-    catalogue = D._problems(models, datas, free, values0, opts, n_train, n, D._mask(free), sigma)[0]
+    catalogue = S._problems(models, datas, free, values0, opts, n_train, n, S._mask(free), sigma)[0]
     effect = ("asymmetric_friction",)
-    with_e = D.correction_problems(log, free, {**values0, "f_asym": 0.3}, effect, opts, n_train, n, sigma)
-    without = D.correction_problems(log, free, values0, (), opts, n_train, n, sigma)
-    mask = D.group_masks(with_e, len(free), ("load_static",))[0]
+    with_e = C.correction_problems(log, free, {**values0, "f_asym": 0.3}, effect, opts, n_train, n, sigma)
+    without = C.correction_problems(log, free, values0, (), opts, n_train, n, sigma)
+    mask = C.group_masks(with_e, len(free), ("load_static",))[0]
     k_asym = with_e.train.free.index("f_asym")
     assert mask[k_asym] == 1.0
     weights = [k for k, name in enumerate(with_e.train.free) if name.startswith("load_static")]
@@ -319,15 +326,15 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
         "z0": with_e.z0,
     }
     F = len(free)
-    rest = D.Stage((), (without.z0[:F], None), dict(values0), {"val_loss": 2.0})
+    rest = S.Stage((), (without.z0[:F], None), dict(values0), {"val_loss": 2.0})
     handed = []
 
     def stopped(problem, mask, y0, opts, label, what):
         handed.append((problem, np.asarray(mask), y0))
         return eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask)), y0, 0.0
 
-    monkeypatch.setattr(D, "_full_refit", stopped)
-    out = D._without(corr, "asymmetric_friction", rest, catalogue, opts)
+    monkeypatch.setattr(W, "_full_refit", stopped)
+    out = W._without(corr, "asymmetric_friction", rest, catalogue, opts)
     ((problem, m, (z_start, nu_start)),) = handed
     np.testing.assert_array_equal(m, np.where(np.arange(mask.size) == k_asym, 0.0, mask))
     np.testing.assert_array_equal(np.asarray(problem.weight), np.asarray(train.weight))  # its own weighting
@@ -335,7 +342,7 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     assert float(problem.fixed["f_asym"]) == values0["f_asym"] == out["values"]["f_asym"]
     # away from the effect's coordinate it starts where the correction ended
     np.testing.assert_array_equal(np.delete(np.asarray(z_start), k_asym), np.delete(np.asarray(z), k_asym))
-    want = D._validation(without.val, z_start, m)["val_loss"]
+    want = S._validation(without.val, z_start, m)["val_loss"]
     assert out["val"]["val_loss"] == pytest.approx(want, rel=1e-12)
     assert out["gain"] == pytest.approx(1.0 - want / 2.0, rel=1e-12)
     assert out["effects"] == () and list(out["groups"]) == ["load_static"]
@@ -344,9 +351,9 @@ def test_dropping_an_effect_under_the_correction_refits_the_correction_without_i
     # a log-scaled parameter that the catalogue fit drove to 0.0 (its coordinate
     # below exp's range) keeps its coordinate: there is none to map 0.0 back to
     k_cv = free.index("c_v")
-    rest = D.Stage((), (without.z0[:F].at[k_cv].set(-800.0), None), {**values0, "c_v": 0.0}, {"val_loss": 2.0})
+    rest = S.Stage((), (without.z0[:F].at[k_cv].set(-800.0), None), {**values0, "c_v": 0.0}, {"val_loss": 2.0})
     handed.clear()
-    out = D._without(corr, "asymmetric_friction", rest, catalogue, opts)
+    out = W._without(corr, "asymmetric_friction", rest, catalogue, opts)
     assert float(out["z0"][k_cv]) == -800.0 and np.isfinite(out["val"]["val_loss"])
 
 
@@ -385,11 +392,11 @@ def test_a_better_optimum_found_by_the_correction_fit_is_not_credited_to_the_cor
     log, models, datas, values0, free, opts, n, n_train, sigma = _catalogue_start(22)
     effect = ("asymmetric_friction",)
     values = {**values0, "f_asym": 0.05}
-    cp = D.correction_problems(log, free, values, effect, opts, n_train, n, sigma)
-    mask_c = D.group_masks(cp, len(free), ("load_friction",))[0]
-    train, _, val, _ = D._problems(models, datas, free, values, opts, n_train, n, D._mask(free, effect), sigma)
+    cp = C.correction_problems(log, free, values, effect, opts, n_train, n, sigma)
+    mask_c = C.group_masks(cp, len(free), ("load_friction",))[0]
+    train, _, val, _ = S._problems(models, datas, free, values, opts, n_train, n, S._mask(free, effect), sigma)
     nu = jnp.zeros((train.u.shape[0], len(train.nuis_idx)))
-    own = D._validation(val, D.initial_point(train, values)[0], D._mask(free, effect))
+    own = S._validation(val, initial_point(train, values)[0], S._mask(free, effect))
     corr = {
         "train": cp.train,
         "val_problem": cp.val,
@@ -397,17 +404,17 @@ def test_a_better_optimum_found_by_the_correction_fit_is_not_credited_to_the_cor
         "z": cp.z0,  # every weight zero
         "nu": nu,
         "z0": cp.z0,
-        "val": D._validation(cp.val, cp.z0, mask_c),
+        "val": S._validation(cp.val, cp.z0, mask_c),
         "group_gains": {"load_friction": 0.9},
     }
 
     def worse(k):
         return {**own, "val_loss": k * own["val_loss"]}
 
-    final = D.Stage(effect, (None, nu), values, worse(10.0))
-    monkeypatch.setattr(D, "_refit_without_weights", lambda *a: D.Stage(effect, (None, nu), values, worse(5.0)))
+    final = S.Stage(effect, (None, nu), values, worse(10.0))
+    monkeypatch.setattr(W, "_refit_without_weights", lambda *a: S.Stage(effect, (None, nu), values, worse(5.0)))
     findings = [{"effect": "asymmetric_friction", "accepted": True, "params": {"f_up": 9.0, "f_down": 9.0}}]
-    got = D._against_refit(corr, final, effect, train, val, findings, opts, lambda *a: None)
+    got = W._against_refit(corr, final, effect, train, val, findings, opts, lambda *a: None)
     ref = corr["reference"]
     assert ref["source"] == "correction fit, weights zeroed" and ref["adopted"] and ref["physical"]
     assert ref["val_loss"] == pytest.approx(own["val_loss"], rel=1e-12)
@@ -457,13 +464,13 @@ def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
             "accepted": False,
             "physical": physical,
         }
-        return D._summary(report, [], (), [finding], None, None)
+        return _summary(report, [], (), [finding], None, None)
 
     words = summary(0.021, False)
     assert "gains only at values outside its physical range" in words and "mu_s = -0.02" in words
     assert "within what noise gives" not in words
     assert "is within what noise gives" in summary(0.0002, True)
-    assert "is within what noise gives" in summary(0.021 * D.ACCEPT_REL, False)
+    assert "is within what noise gives" in summary(0.021 * ACCEPT_REL, False)
 
 
 def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(monkeypatch):
@@ -520,7 +527,7 @@ def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(mon
         return real_plot(plots, log, states, before, after, *a, **kw)
 
     monkeypatch.setattr(D, "_fit_correction", clearing)
-    monkeypatch.setattr(D, "_refit_without_weights", better)
+    monkeypatch.setattr(W, "_refit_without_weights", better)
     monkeypatch.setattr(P, "plot_diagnosis", spy)
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=12))
     report = diagnose_log(log, "control.csv", progress=False, force_correction=True, plots=tmp_path)
@@ -543,7 +550,7 @@ def test_a_withdrawal_whose_refit_leaves_another_effect_unphysical_is_not_taken(
     that stays too. Unpatched, guide friction would be withdrawn (checked by
     the trial with the motor's friction physical)."""
     both = ("asymmetric_friction", "motor_coulomb")
-    base = {"f_c": 0.4, **{n: 0.0 for e in both for n in D.EFFECTS[e].internal}}
+    base = {"f_c": 0.4, **{n: 0.0 for e in both for n in S.EFFECTS[e].internal}}
 
     def trial(tau_c, loss):
         def without(corr, effect, rest, catalogue, opts):
@@ -556,16 +563,16 @@ def test_a_withdrawal_whose_refit_leaves_another_effect_unphysical_is_not_taken(
     corr = {"groups": {"load_static": {}}, "val": {"val_loss": 1.0}, "effects": both, "accepted": True}
     loss = {"asymmetric_friction": 0.9, "motor_coulomb": 1.5}
     said = []
-    monkeypatch.setattr(D, "_without", trial(-0.004, loss))
+    monkeypatch.setattr(W, "_without", trial(-0.004, loss))
     findings = [{"effect": e, "accepted": True} for e in both]
     stages = {("motor_coulomb",): None, ("asymmetric_friction",): None, (): None}  # what _without is handed
-    kept, out = D._withdraw(both, stages, dict(corr), findings, None, None, said.append)
+    kept, out = W._withdraw(both, stages, dict(corr), findings, None, None, said.append)
     assert kept == both and out["effects"] == both, said
     assert any("leaves motor_coulomb unphysical: kept" in m for m in said), said
     assert all(f["accepted"] for f in findings)
     # the same trial with the motor's friction physical: guide friction goes
-    monkeypatch.setattr(D, "_without", trial(0.004, loss))
+    monkeypatch.setattr(W, "_without", trial(0.004, loss))
     findings = [{"effect": e, "accepted": True} for e in both]
-    kept, _ = D._withdraw(both, stages, dict(corr), findings, None, None, said.append)
+    kept, _ = W._withdraw(both, stages, dict(corr), findings, None, None, said.append)
     assert kept == ("motor_coulomb",)
     assert [f["effect"] for f in findings if not f["accepted"]] == ["asymmetric_friction"]

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import identification._diagnose as D
+import identification._stage as D
 import tsa_jax as T
 from identification._candidates import _qr_basis, score_test
 from identification._fit import DEFAULT_OPTIONS, initial_point, jacobian, residuals

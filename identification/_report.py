@@ -1,0 +1,315 @@
+"""The `tsa-diagnosis/1` report (DESIGN.md section 5): findings, the learned
+correction's description, warnings, and the plain-language summary.
+"""
+
+from __future__ import annotations
+
+import math
+
+import tsa_jax as T
+from tsa_jax._effects import effect_to_public
+
+from . import _locate as L
+from ._stage import (
+    Stage,
+    _moved,
+)
+from ._thresholds import (
+    ACCEPT_REL,
+    POOR_NRMSE,
+)
+from ._tsa import stiffness_warning
+
+SCHEMA = "tsa-diagnosis/1"
+
+
+def _finding(effect, stage, gain, score, accepted, before, second=False) -> dict:
+    pub = effect_to_public(effect, stage.values)
+    val = stage.val
+    evidence = _evidence(effect, pub, gain, score, before, stage)
+    return {
+        "effect": effect,
+        "params": pub,
+        "val_loss": val["val_loss"],
+        "val_nrmse": val["val_nrmse"],
+        "improvement": gain,
+        "score": score,
+        "accepted": bool(accepted),
+        "second": second,
+        # inside its bounds and not negligible (`_moved`): a gain at values
+        # that are not is no evidence of the effect
+        "physical": _moved(stage.values, effect),
+        "evidence": evidence,
+    }
+
+
+def _evidence(effect, pub, gain, score, before, stage) -> str:
+    chans = max(L.CHANNELS, key=lambda c: before.val["val_nrmse"][c] - stage.val["val_nrmse"][c])
+    drop = 1 - stage.val["val_nrmse"][chans] / max(before.val["val_nrmse"][chans], 1e-300)
+    params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in pub.items())
+    return (
+        f"{effect} with {params}: validation loss {100 * gain:+.1f} %, score test z = {score:.1f}; "
+        f"the {L.NAMES[chans]} error drops by {100 * drop:.0f} %"
+    )
+
+
+def _fmt(name, v):
+    unit = {
+        "f_up": "N",
+        "f_down": "N",
+        "mu_s": "",
+        "tau_c": "N m",
+        "u_dz": "V",
+        "d": "s",
+        "i_off": "A",
+        "rho": "/rev",
+        "kappa": "1/m",
+    }.get(name, "")
+    return f"{v:.3g} {unit}".strip()
+
+
+def correction_summary(corr: dict) -> tuple[str, dict]:
+    """Words and numbers for the learned correction: variables, region, size,
+    and the physical mechanism the pattern suggests."""
+    parts, mech = [], []
+    out = {}
+    for g, d in sorted(corr["groups"].items(), key=lambda kv: -kv[1]["peak"]):
+        lo, hi = d["active_range"] or (None, None)
+        if g.startswith("load"):
+            region = f"x between {1e3 * lo:.1f} and {1e3 * hi:.1f} mm" if lo is not None else "everywhere"
+            size = f"{d['peak']:.2g} N"
+        else:
+            region = (
+                f"twist between {lo / (2 * math.pi):.1f} and {hi / (2 * math.pi):.1f} rev"
+                if lo is not None
+                else "everywhere"
+            )
+            size = f"{1e3 * d['peak']:.2g} mN m"
+        out[g] = {
+            "variables": ["x", "v"]
+            if g == "load_friction"
+            else ["x"]
+            if g == "load_static"
+            else ["theta", "omega"]
+            if g == "shaft_friction"
+            else ["theta"],
+            "region": {d["variable"]: [lo, hi]},
+            "peak": d["peak"],
+            "unit": d["unit"],
+        }
+        if "knee" in d:  # a ramp: where it sets in, which way, and how steeply
+            out[g]["ramp"] = {k: d[k] for k in ("knee", "side", "slope", "r2")}
+        if g == "load_friction":
+            parts.append(f"extra friction on the load of up to {size} for {region}, opposing the motion")
+            mech.append(f"a rough or sticky stretch of the guide ({region})")
+        elif g == "load_static":
+            way = "down" if d["sign"] < 0 else "up"
+            if "knee" in d:
+                knee, slope = f"x = {1e3 * d['knee']:.1f} mm", f"{1e-3 * abs(d['slope']):.2g} N per mm"
+                parts.append(
+                    f"an extra force pulling the load {way} that sets in {d['side']} {knee} and grows by {slope} "
+                    f"from there (up to {size}), whatever the motion"
+                )
+                mech.append(
+                    f"a cable, hose or second spring that engages {d['side']} {knee}"
+                    if way == "down"
+                    else f"a support or spring that lifts the load {d['side']} {knee}"
+                )
+            else:
+                parts.append(f"an extra force pulling the load {way}, up to {size}, for {region}, whatever the motion")
+                mech.append(
+                    "a cable, hose or spring acting on the load"
+                    if way == "down"
+                    else "a support or magnet lifting the load" + f" ({region})"
+                )
+        elif g == "shaft_friction":
+            parts.append(f"extra friction torque in the drive of up to {size} for {region}")
+            mech.append(f"the strands rubbing or a tight spot in the drive ({region})")
+        elif "knee" in d:
+            knee = f"{d['knee'] / (2 * math.pi):.1f} rev"
+            slope = f"{1e3 * abs(d['slope']) * 2 * math.pi:.2g} mN m per rev"
+            parts.append(
+                f"an extra twist-dependent torque that sets in {d['side']} {knee} and grows by {slope} (up to {size})"
+            )
+            mech.append(f"the string's torque deviating from the helix model {d['side']} {knee}, e.g. strand crossing")
+        else:
+            parts.append(f"an extra twist-dependent torque of up to {size} for {region}")
+            mech.append(f"the string's torque deviating from the helix model ({region}), e.g. strand crossing")
+    return "; ".join(parts), {"groups": out, "mechanism": mech}
+
+
+def _report(
+    *,
+    log_name,
+    n_train,
+    n,
+    log,
+    base: Stage,
+    final: Stage,
+    accepted,
+    located,
+    findings,
+    correction,
+    final_corr,
+    gains,
+    scores,
+    left_patterns,
+    h,
+) -> dict:
+    t = log.t
+    split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
+    baseline = {
+        "params": _public_params(base.values, ()),
+        "val_nrmse": base.val["val_nrmse"],
+        "val_loss": base.val["val_loss"],
+    }
+    fin_vals = final_corr["val"] if final_corr else final.val
+    final_block = {
+        "effects": list(accepted),
+        "params": _public_params(final.values, accepted),
+        "val_nrmse": fin_vals["val_nrmse"],
+        "val_loss": fin_vals["val_loss"],
+    }
+    report = {
+        "schema": SCHEMA,
+        "log": str(log_name),
+        "split": split,
+        "baseline": baseline,
+        "mismatch": [
+            {k: m[k] for k in ("channel", "where", "intervals_s", "state_region", "share", "mean_residual", "z")}
+            for m in located
+        ],
+        "findings": findings,
+        "final": final_block,
+    }
+    if correction is not None:
+        words, detail = correction_summary(correction)
+        report["correction"] = {
+            "accepted": bool(final_corr),
+            "improvement": correction["gain"],
+            "val_loss": correction["val"]["val_loss"],
+            "val_nrmse": correction["val"]["val_nrmse"],
+            "group_improvements": correction["group_gains"],
+            **({"reference": correction["reference"]} if "reference" in correction else {}),
+            "description": words,
+            **detail,
+        }
+        if final_corr:
+            final_block["correction"] = "learned (see correction)"
+    report["warnings"] = [
+        f"the baseline predicts the validation {L.NAMES[c]} poorly (RMS error {100 * v:.0f} % of its spread): "
+        "its parameters may sit in a wrong optimum that the training windows' state corrections hide; "
+        "compare them with what the rig should have before trusting the diagnosis"
+        for c, v in base.val["val_nrmse"].items()
+        if v > POOR_NRMSE
+    ]
+    stiff = stiffness_warning(final.values, log.meta.rig, h)
+    if stiff:
+        report["warnings"].append(stiff)
+    report["summary"] = _summary(report, located, accepted, findings, correction, final_corr)
+    return report
+
+
+def _public_params(values: dict, effects) -> dict:
+    out = {k: values[k] for k in T.BASELINE_NAMES if k in values}
+    for e in effects:
+        out.update(effect_to_public(e, values))
+    return out
+
+
+_WORDS = {
+    "asymmetric_friction": lambda p: (
+        f"the load rises against {p['f_up']:.2f} N of guide friction but falls against "
+        f"only {p['f_down']:.2f} N: the guide friction is asymmetric"
+    ),
+    "strand_friction": lambda p: (
+        f"twisting takes {100 * p['mu_s']:.0f} % more string torque than untwisting gives "
+        "back: there is friction among the strands"
+    ),
+    "motor_coulomb": lambda p: f"the motor and gearbox lose {1e3 * p['tau_c']:.2g} mN m to Coulomb friction",
+    "deadzone": lambda p: f"the H-bridge passes nothing below {p['u_dz']:.2f} V: it has a dead band",
+    "sensor_delay": lambda p: f"the load position and force are recorded {1e3 * p['d']:.0f} ms late",
+    "current_offset": lambda p: f"the current sensor reads {1e3 * p['i_off']:+.0f} mA off",
+    "radius_growth": lambda p: (
+        f"the helix radius grows by {100 * p['rho']:.2f} % per revolution of twist, "
+        "so the string shortens faster than the model says at high twist"
+    ),
+    "nonlinear_stiffness": lambda p: (
+        f"the strands stiffen with stretch (kappa = {p['kappa']:.3g} 1/m): the string is not a linear spring"
+    ),
+}
+
+
+def _summary(report, located, accepted, findings, correction, final_corr) -> str:
+    base, fin = report["baseline"], report["final"]
+    parts = []
+    if located:
+        m = located[0]
+        parts.append(f"Where it differs: {_located_words(m)}.")
+    else:
+        parts.append("The baseline model explains the recording to the sensor noise: no residual pattern stands out.")
+    for f in findings:
+        if f["accepted"]:
+            cut = _cut(base if not f["second"] else None, f, report)
+            parts.append(
+                f"{_WORDS[f['effect']](f['params'])[0].upper()}{_WORDS[f['effect']](f['params'])[1:]}; "
+                f"modelling it cuts the validation error by {cut}."
+            )
+    for f in findings:
+        if f.get("withdrawn"):
+            parts.append(
+                f"{f['effect'].replace('_', ' ').capitalize()} was accepted first and then withdrawn: {f['withdrawn']}."
+            )
+    if final_corr:
+        words, _ = correction_summary(correction)
+        parts.append(
+            f"No catalogue effect explains the rest; a learned correction inside the physics does: {words} "
+            f"(suggests: {', '.join(correction_summary(correction)[1]['mechanism'])}). It cuts the "
+            f"validation loss by {100 * correction['gain']:.0f} %."
+        )
+    ref = (correction or {}).get("reference", {})
+    if ref.get("adopted") and not final_corr:
+        parts.append(
+            "Refitted with the training windows' initial states free (as a learned correction is fitted), "
+            f"the catalogue model finds a better optimum, {100 * ref['improvement']:.0f} % lower in validation "
+            "loss: that is the final fit, and no learned correction adds to it."
+        )
+    if not accepted and not final_corr:
+        best = max(findings, key=lambda f: f["improvement"]) if findings else None
+        if best is not None and best["improvement"] > ACCEPT_REL and not best["physical"]:
+            params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items())
+            parts.append(
+                f"No catalogue effect is accepted: the best candidate, {best['effect']} "
+                f"({100 * best['improvement']:+.1f} %), gains only at values outside its physical range "
+                f"or too small to matter ({params})."
+            )
+        elif best is not None and located:
+            parts.append(
+                f"No catalogue effect improves the prediction by more than noise would "
+                f"(best: {best['effect']}, {100 * best['improvement']:+.1f} %)."
+            )
+        elif best is not None:
+            parts.append(
+                f"No missing physics found (best candidate {best['effect']}, "
+                f"{100 * best['improvement']:+.1f} %, is within what noise gives)."
+            )
+    parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
+    parts += [f"Warning: {w}." for w in report["warnings"]]
+    return " ".join(parts)
+
+
+def _located_words(m) -> str:
+    k, unit = (1e3, "mm") if m["channel"] == "x" else (1.0, L.UNITS[m["channel"]])
+    verb = "higher" if m["mean_residual"] > 0 else "lower"
+    return (
+        f"the measured {L.NAMES[m['channel']]} runs {abs(m['mean_residual']) * k:.2g} {unit} {verb} than the "
+        f"baseline predicts when {m['where']}"
+    )
+
+
+def _cut(_, finding, report) -> str:
+    base = report["baseline"]["val_nrmse"]
+    fin = finding["val_nrmse"]
+    c = max(L.CHANNELS, key=lambda ch: base[ch] - fin[ch])
+    drop = 1 - fin[c] / max(base[c], 1e-300)
+    return f"{100 * drop:.0f} % on the {L.NAMES[c]} ({100 * finding['improvement']:.0f} % overall)"
