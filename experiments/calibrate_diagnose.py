@@ -59,6 +59,8 @@ def main(argv=None):
                 "structure_z_final": st["structure_z_final"],
                 "pattern": st["strongest_final_pattern"],
                 "correction_gain": st["correction_gain"],
+                # mismatches the report lists (|z| > REPORT_Z): on these logs, false ones
+                "mismatches": len(rep["mismatch"]),
                 "accepted": rep["final"]["effects"],
                 "wall_s": rep["timing_s"]["total_s"],
             }
@@ -84,6 +86,7 @@ def main(argv=None):
         "max_best_gain": float(g.max()),
         "max_structure_z": float(z.max()),
         "max_correction_gain": float(c.max()) if c.size else None,
+        "logs_with_mismatch_reported": sum(r["mismatches"] > 0 for r in rows),
         "suggested_thresholds": suggest,
         "wall_s": time.perf_counter() - t0,
         "best_gain_quantiles": {q: float(np.quantile(g, float(q))) for q in ("0.5", "0.9")},

@@ -347,7 +347,7 @@ def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):
     ok = np.all(np.isfinite(series), axis=1) & (np.arange(n) < st_v[0])
     res = {c: series[ok, k] for k, c in enumerate(L.CHANNELS)}
     st = {k: v[ok] for k, v in states.items()}
-    taus = {c: L.correlation_time(e) for c, e in res.items()}
+    taus = {c: L.noise_correlation_time(e) for c, e in res.items()}
     pats = L.patterns(res, st, sigma, taus)
     located = []
     for c in L.CHANNELS:

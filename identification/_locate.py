@@ -130,6 +130,19 @@ def correlation_time(e: np.ndarray, max_lag: int = 50) -> float:
     return tau
 
 
+def noise_correlation_time(e: np.ndarray, block: int = 200, max_lag: int = 50) -> float:
+    """The noise's correlation time in a residual series, in samples: the median
+    of `correlation_time` over blocks of `block` samples. Over the whole series a
+    mismatch confined to part of it is read as correlated noise and hides
+    itself: on a sticky stretch that blind run 17's training span crossed for
+    100 samples (0.33 N against noise of 0.041 N), the force's time came out at
+    30 samples (3.1 over blocks) and no pattern passed |z| 4. The median holds
+    while the mismatch touches fewer than half the blocks. On noise the two
+    agree, up to times of about 5 samples (AR(1) noise of time 19 reads 14)."""
+    parts = np.array_split(np.asarray(e, float), max(1, e.size // block))
+    return float(np.median([correlation_time(p, max_lag) for p in parts]))
+
+
 def patterns(residuals: dict, states: dict, sigma: dict, noise_tau: dict | None = None) -> list[Pattern]:
     """Every (channel, region) pattern, strongest first (by |z|)."""
     found = []
