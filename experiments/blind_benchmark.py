@@ -94,6 +94,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "wall_s": wall,
         "timing_s": rep["timing_s"],
         "summary": rep["summary"],
+        "warnings": rep["warnings"],
     }
     if "correction" in rep:
         c = rep["correction"]

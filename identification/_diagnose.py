@@ -274,10 +274,19 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     if final_corr and accepted:
         t5 = time.perf_counter()
         kept, final_corr = _withdraw(accepted, stages, final_corr, findings, train, opts, say)
+        correction = final_corr
         if kept != accepted:  # restate the correction's gain over what it now sits on, refitted alike
             accepted = kept
             stages[accepted] = _against_refit(final_corr, stages[accepted], accepted, train, val, findings, opts, say)
-        correction, final = final_corr, stages[accepted]
+            # ... and accepted only if it still clears the margin there: on a
+            # cable of blind run 22 the validation span never reached the knee,
+            # and the catalogue model at the correction fit's parameters, its
+            # weights zeroed, predicted as well as the correction (-0.2 %).
+            if final_corr["gain"] <= CORRECTION_REL:
+                say(f"over that, the learned correction gains {100 * final_corr['gain']:+.1f} %: not accepted")
+                final_corr["accepted"] = False
+                final_corr = None
+        final = stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5
 
     report = _report(

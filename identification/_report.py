@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import tsa_jax as T
 from tsa_jax._effects import effect_to_public
 
@@ -206,8 +208,46 @@ def _report(
     stiff = stiffness_warning(final.values, log.meta.rig, h)
     if stiff:
         report["warnings"].append(stiff)
-    report["summary"] = _summary(report, located, accepted, findings, correction, final_corr)
+    report["warnings"] += coverage_warnings({"x": log.x, "theta": log.theta}, n_train)
+    reach = {
+        c: (float(np.min(a[n_train:])), float(np.max(a[n_train:]))) for c, a in (("x", log.x), ("theta", log.theta))
+    }
+    report["summary"] = _summary(report, located, accepted, findings, correction, final_corr, reach)
     return report
+
+
+# Where the validation span goes beyond the training span's range for more than
+# this share of its samples (by more than COVERAGE_MARGIN of the range), its
+# prediction there is an extrapolation: a mismatch that lives there cannot be
+# fitted, and its validation loss says more about the range than the model.
+COVERAGE_SHARE = 0.05
+COVERAGE_MARGIN = 0.02
+_COVERED = {"x": ("load position", 1e3, "mm"), "theta": ("twist", 1.0, "rad")}
+
+
+def coverage_warnings(channels: dict, n_train: int) -> list[str]:
+    """A warning per channel of `channels` (name -> measured series; x and theta)
+    whose validation samples (from `n_train` on) lie beyond the training span's
+    range [min, max], widened by COVERAGE_MARGIN of its width, for more than
+    COVERAGE_SHARE of them."""
+    out = []
+    for c, a in channels.items():
+        words, k, unit = _COVERED[c]
+        a = np.asarray(a, float)
+        tr, va = a[:n_train], a[n_train:]
+        lo, hi = float(tr.min()), float(tr.max())
+        pad = COVERAGE_MARGIN * max(hi - lo, 1e-300)
+        above, below = float(np.mean(va > hi + pad)), float(np.mean(va < lo - pad))
+        for share, side, edge, far in ((above, "above", hi, va.max()), (below, "below", lo, va.min())):
+            if share > COVERAGE_SHARE:
+                out.append(
+                    f"for {100 * share:.0f} % of the validation span the {words} is {side} anywhere the training "
+                    f"span took it (to {k * far:.3g} {unit}, against {k * edge:.3g} {unit}): there the prediction "
+                    "is an extrapolation, and a mismatch found only there cannot be fitted from the training "
+                    f"span; to fit one there, record a log whose first {100 * n_train / a.size:.0f} % covers "
+                    "that range"
+                )
+    return out
 
 
 def _public_params(values: dict, effects) -> dict:
@@ -240,14 +280,38 @@ _WORDS = {
 }
 
 
-def _summary(report, located, accepted, findings, correction, final_corr) -> str:
+def _unconfirmed(correction, reach: dict) -> list[str]:
+    """A sentence per group of the learned correction (not accepted) whose active
+    range the validation span does not reach (`reach`: variable -> the
+    validation span's [min, max]): there the validation cannot judge it."""
+    out = []
+    for g, d in correction["groups"].items():
+        var, span = d["variable"], d["active_range"]
+        if span is None or var not in reach:
+            continue
+        lo, hi = reach[var]
+        if min(hi, span[1]) - max(lo, span[0]) < 0.1 * (span[1] - span[0]):
+            words, k, unit = _COVERED[var]
+            described = correction_summary({**correction, "groups": {g: d}})[0]
+            out.append(
+                f"The training span shows {described}; but the validation span does not go there (its {words} "
+                f"stays within {k * lo:.3g} to {k * hi:.3g} {unit}), so it cannot confirm that: a log whose "
+                "validation span covers that range can."
+            )
+    return out
+
+
+def _summary(report, located, accepted, findings, correction, final_corr, reach=None) -> str:
     base, fin = report["baseline"], report["final"]
     parts = []
     if located:
         m = located[0]
         parts.append(f"Where it differs: {_located_words(m)}.")
     else:
-        parts.append("The baseline model explains the recording to the sensor noise: no residual pattern stands out.")
+        parts.append(
+            "Over the training span the baseline model explains the recording to the sensor noise: "
+            "no residual pattern stands out."
+        )
     for f in findings:
         if f["accepted"]:
             cut = _cut(base if not f["second"] else None, f, report)
@@ -268,13 +332,21 @@ def _summary(report, located, accepted, findings, correction, final_corr) -> str
             f"validation loss by {100 * correction['gain']:.0f} %."
         )
     ref = (correction or {}).get("reference", {})
-    if ref.get("adopted") and not final_corr:
+    if ref.get("adopted") and not final_corr and ref.get("source") == "correction fit, weights zeroed":
+        parts.append(
+            "The catalogue model at the parameters found beside the learned correction (its weights zeroed) "
+            f"predicts {100 * ref['improvement']:.0f} % better in validation loss: that is the final fit, and "
+            f"the correction itself adds {100 * correction['gain']:+.1f} % to it."
+        )
+    elif ref.get("adopted") and not final_corr:
         parts.append(
             "Refitted with the training windows' initial states free (as a learned correction is fitted), "
             f"the catalogue model finds a better optimum, {100 * ref['improvement']:.0f} % lower in validation "
             "loss: that is the final fit, and no learned correction adds to it."
         )
-    if not accepted and not final_corr:
+    if correction is not None and not final_corr:
+        parts += _unconfirmed(correction, reach or {})
+    if not accepted and not final_corr and not any(f.get("withdrawn") for f in findings):
         best = max(findings, key=lambda f: f["improvement"]) if findings else None
         if best is not None and best["improvement"] > ACCEPT_REL and not best["physical"]:
             params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items())

@@ -576,3 +576,67 @@ def test_a_withdrawal_whose_refit_leaves_another_effect_unphysical_is_not_taken(
     kept, _ = W._withdraw(both, stages, dict(corr), findings, None, None, said.append)
     assert kept == ("motor_coulomb",)
     assert [f["effect"] for f in findings if not f["accepted"]] == ["asymmetric_friction"]
+
+
+def test_a_correction_that_no_longer_clears_its_margin_after_a_withdrawal_is_not_accepted(monkeypatch):
+    """Restated after a withdrawal over the catalogue model it now sits on, the
+    correction gains -0.2 %: it is not accepted, and the final fit is that
+    model (here the correction's parameters with its weights zeroed), as the
+    summary says, with where the correction acts that the validation span
+    does not reach (blind run 22's case 8: a cable above 11.2 mm, validation
+    up to 10.2 mm, reported as accepted and cutting the loss by -0 %). The
+    correction's fit, its two judgements and the withdrawal are stood in for."""
+    import dataclasses
+
+    calls = []
+
+    def fitted(log, accepted, final, *a, **kw):
+        group = {"variable": "x", "active_range": [0.5, 0.6], "peak": 2.0, "unit": "N", "sign": -1.0}
+        return {
+            "val": {**final.val, "val_loss": 0.5 * final.val["val_loss"]},
+            "gain": 0.5,
+            "groups": {"load_static": group},
+            "group_gains": {"load_static": 0.5},
+            "accepted": False,
+            "effects": tuple(accepted),
+        }
+
+    def judged(corr, final, accepted, train, val, findings, opts, say):
+        calls.append(tuple(accepted))
+        if len(calls) == 1:
+            return final
+        corr["gain"] = -0.002
+        corr["reference"] = {
+            "val_loss": 0.9 * final.val["val_loss"],
+            "improvement": 0.1,
+            "physical": True,
+            "adopted": True,
+            "source": "correction fit, weights zeroed",
+        }
+        return dataclasses.replace(final, val={**final.val, "val_loss": 0.9 * final.val["val_loss"]})
+
+    def withdrawn(accepted, stages, corr, findings, *a):
+        for f in findings:
+            if f["accepted"]:
+                f.update(accepted=False, withdrawn="with the learned correction in, dropping it changes nothing")
+        return (), dict(corr, accepted=True, effects=())
+
+    monkeypatch.setattr(D, "_fit_correction", fitted)
+    monkeypatch.setattr(D, "_against_refit", judged)
+    monkeypatch.setattr(D, "_withdraw", withdrawn)
+    log, _ = generate(
+        SynthConfig(
+            rig=RIG,
+            duration_s=DURATION,
+            seed=11,
+            values=effects_from_public({"current_offset": CASES["current_offset"]}),
+        )
+    )
+    report = diagnose_log(log, "offset.csv", progress=False, force_correction=True)
+    summary = report["summary"]
+    assert calls == [("current_offset",), ()], calls
+    assert not report["correction"]["accepted"] and report["final"]["effects"] == [], summary
+    assert report["final"]["val_loss"] == pytest.approx(0.9 * report["baseline"]["val_loss"], rel=1e-9)
+    assert "the correction itself adds -0.2 % to it" in summary
+    assert "but the validation span does not go there (its load position stays within" in summary
+    assert "No catalogue effect" not in summary and "No missing physics" not in summary
