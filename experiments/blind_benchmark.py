@@ -16,7 +16,10 @@ validation-loss reduction when an effect is present, the detection limit per
 effect (smallest size from which every larger one was named), and for the
 off-catalogue cases whether the mismatch was located (channel, region; how
 far the correction's region sets in from a cable's knee, and its overlap with a
-sticky stretch) and improved >= 30 % by the learned correction. `--rerun`
+sticky stretch) and improved >= 30 % by the learned correction, beside what
+the mechanism's own term is worth on the validation span (the true model
+against itself without it: not detectable under the correction's margin).
+`--rerun`
 diagnoses chosen cases of a finished run again, with the present code, on the
 same logs. Synthetic rigs, not real ones.
 """
@@ -118,7 +121,19 @@ def oracle(log, truth_doc, kind, base, cfg) -> dict:
     loss = validation_loss(log, truth_doc["truth"]["values"], effects, hidden=hidden)["val_loss"]
     gain = 1 - loss / base
     margin = CORRECTION_REL if kind in OFF_CATALOGUE else ACCEPT_REL
-    return {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > margin)}
+    out = {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > margin)}
+    if hidden is not None:
+        # The mechanism's own worth on the validation span: the true model
+        # against itself without the mechanism. The true model's reduction from
+        # the fitted baseline also holds the catalogue parameters the
+        # mechanism pulled off in the baseline fit; where the validation span
+        # does not reach the mechanism (blind run 22's case 8: a cable's knee
+        # above every validation position) that is all of it, and no learned
+        # correction can be confirmed there.
+        without = validation_loss(log, truth_doc["truth"]["values"], effects)["val_loss"]
+        out["mechanism_gain"] = 1 - loss / without
+        out["detectable"] = bool(gain > margin and out["mechanism_gain"] > margin)
+    return out
 
 
 def noise_floor(log, clean, span) -> float:
@@ -357,6 +372,10 @@ def summarise(cases, ss, args, wall, complete):
                 # baseline: the ceiling of the improvement from the baseline
                 "oracle_reduction": c.get("oracle_reduction"),
                 "attainable_30": c["oracle_reduction"] >= 0.3 if c.get("oracle_reduction") is not None else None,
+                # ... of which the mechanism's own term, and whether that can be
+                # seen on the validation span at all (beats CORRECTION_REL)
+                "mechanism_gain": c.get("mechanism_gain"),
+                "detectable": c.get("detectable"),
                 "truth": c["truth"],
                 "correction": c.get("correction"),
             }
@@ -440,7 +459,7 @@ def report(results):
             f"{', '.join(f'{k} {v:.3g}' for k, v in o.items() if k in ('knee_error_m', 'region_jaccard'))}, "
             f"improvement {o['improvement']} "
             f"(from the baseline {o.get('improvement_from_baseline')}, above noise {o.get('reduction_above_noise')}, "
-            f"true model {o.get('oracle_reduction')})"
+            f"true model {o.get('oracle_reduction')}, the mechanism's own term {o.get('mechanism_gain')})"
         )
 
 
