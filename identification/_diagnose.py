@@ -63,6 +63,7 @@ from ._stage import (
     _validation,
     catalogue_models,
 )
+from ._stderr import effect_stderr
 from ._thresholds import (
     ACCEPT_REL,
     CORRECTION_REL,
@@ -288,6 +289,16 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
                 final_corr = None
         final = stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5
+
+    if accepted and not final_corr:
+        # the catalogue model is a solution of the training problem: its
+        # effects' standard errors (with a correction they live in its problem)
+        t6 = time.perf_counter()
+        stderr = effect_stderr(final, train)
+        timing["stderr_s"] = time.perf_counter() - t6
+        for f in findings:
+            if f["accepted"] and f["effect"] in stderr:
+                f["params_stderr"] = stderr[f["effect"]]
 
     report = _report(
         log_name=log_name,

@@ -315,8 +315,11 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
     for f in findings:
         if f["accepted"]:
             cut = _cut(base if not f["second"] else None, f, report)
+            words = _WORDS[f["effect"]](f["params"])
+            se = f.get("params_stderr") or {}
+            pm = ", ".join(f"{k} {_fmt(k, f['params'][k])} +- {_fmt(k, v)}" for k, v in se.items() if v is not None)
             parts.append(
-                f"{_WORDS[f['effect']](f['params'])[0].upper()}{_WORDS[f['effect']](f['params'])[1:]}; "
+                f"{words[0].upper()}{words[1:]}{f' ({pm}, one standard error)' if pm else ''}; "
                 f"modelling it cuts the validation error by {cut}."
             )
     for f in findings:

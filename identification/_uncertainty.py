@@ -81,8 +81,17 @@ def uncertainty(
 ) -> Uncertainty:
     """Standard errors of `result.free` (physical units): `method` "cluster" (the
     sandwich over windows, default) or "gn" (s^2 tau (A^T A)^-1)."""
-    problem = result.problem
-    y = result.solution
+    return uncertainty_at(
+        result.problem, result.solution, result.values, result.windows.scored, rel_threshold, null_ratio, method
+    )
+
+
+def uncertainty_at(
+    problem, y, values: dict, scored: int, rel_threshold: float = 0.5, null_ratio: float = 1e-9, method="cluster"
+) -> Uncertainty:
+    """`uncertainty` of the parameters active in `problem` (its mask) at the
+    solution `y = (z, nu)`, whose physical values are `values`; `scored`: the
+    number of scored residuals."""
     check_columns(problem)
     jac = jacobian(y, problem)
     n_data = int(np.prod(problem.weight.shape))
@@ -102,7 +111,7 @@ def uncertainty(
     Jz = Jz[:, ~blind]
     A = np.concatenate([Jz, Jn], axis=1)
     n_glob = Jz.shape[1]
-    n = result.windows.scored
+    n = scored
     dof = max(n - A.shape[1], 1)
     s2 = float(r @ r) / dof
     tau = _autocorrelation_time(r.reshape(problem.weight.shape), np.asarray(problem.weight))
@@ -136,7 +145,6 @@ def uncertainty(
     Sn = S / np.outer(d, d)
     lam, V = np.linalg.eigh(Sn)
     coords = dict(zip(problem.free, problem.coords, strict=True))
-    values = result.values
     stderr, rel, ident, reasons = {}, {}, {}, {}
     null_dirs = []
     weak = lam < lam.max() * null_ratio
@@ -188,4 +196,4 @@ def uncertainty(
     )
 
 
-__all__ = ["Uncertainty", "uncertainty"]
+__all__ = ["Uncertainty", "uncertainty", "uncertainty_at"]
