@@ -286,6 +286,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             if final_corr["gain"] <= CORRECTION_REL:
                 say(f"over that, the learned correction gains {100 * final_corr['gain']:+.1f} %: not accepted")
                 final_corr["accepted"] = False
+                final_corr["dropped"] = True  # it had cleared its margin: the summary says where it acts
                 final_corr = None
         final = stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5

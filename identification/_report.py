@@ -281,9 +281,10 @@ _WORDS = {
 
 
 def _unconfirmed(correction, reach: dict) -> list[str]:
-    """A sentence per group of the learned correction (not accepted) whose active
-    range the validation span does not reach (`reach`: variable -> the
-    validation span's [min, max]): there the validation cannot judge it."""
+    """A sentence per group of the learned correction (accepted, then dropped
+    when restated after a withdrawal) whose active range the validation span
+    does not reach (`reach`: variable -> the validation span's [min, max]):
+    there the validation cannot judge it."""
     out = []
     for g, d in correction["groups"].items():
         var, span = d["variable"], d["active_range"]
@@ -347,7 +348,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
             f"the catalogue model finds a better optimum, {100 * ref['improvement']:.0f} % lower in validation "
             "loss: that is the final fit, and no learned correction adds to it."
         )
-    if correction is not None and not final_corr:
+    if correction is not None and correction.get("dropped"):
         parts += _unconfirmed(correction, reach or {})
     if not accepted and not final_corr and not any(f.get("withdrawn") for f in findings):
         best = max(findings, key=lambda f: f["improvement"]) if findings else None
