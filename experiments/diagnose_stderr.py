@@ -101,7 +101,9 @@ def main(argv=None):
         "vary": args.vary,
         "duration_s": args.duration,
         "wall_s": time.perf_counter() - t0,
-        "note": "synthetic rigs (tsa_jax.synth); only the sensor noise differs between a rig's runs",
+        "note": "synthetic rigs (tsa_jax.synth); "
+        + ("only the sensor noise differs" if args.vary == "noise" else "the excitation and the sensor noise differ")
+        + " between a rig's runs",
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(doc, indent=2) + "\n")
