@@ -1,8 +1,9 @@
 """Standard errors of the effects a diagnosis accepted, in their public units.
 
 At the final catalogue model's solution on the training span, the
-cluster-robust Gauss-Newton covariance of the fitted coordinates
-(`uncertainty_at`, the windows as clusters) is carried to each effect's public
+Gauss-Newton covariance of the fitted coordinates, s^2 tau (A^T A)^-1
+(`uncertainty_at`'s "gn": the residuals' noise scale, their autocorrelation
+time), is carried to each effect's public
 parameters p = g(z) by the delta method, Cov_p = G Cov_z G^T with
 G = dp/dz by central differences (asymmetric friction's f_up = f_c + f_asym
 takes f_c's variance and the covariance too). The Jacobian is the score
@@ -26,6 +27,13 @@ from ._stage import Stage, _mask
 from ._uncertainty import uncertainty_at
 
 STEP = 1e-6  # central-difference step in the fitted coordinates (scaled: log, logit, linear / scale)
+# Not the fit command's cluster sandwich: over the training span's 21 windows it
+# was noisy and low. On 16 runs of one benchmark rig (excitation and noise
+# varied, experiments/diagnose_stderr.py) the spread of guide friction's
+# estimates was 1.37 and 1.32 times its median sandwich error (13/16 within
+# +-2), and 0.94 and 0.95 times the Gauss-Newton one (16/16); the current
+# offset's 1.06 and 0.79 (14/16, 16/16).
+METHOD = "gn"
 
 
 def effect_stderr(stage: Stage, train: Problem) -> dict[str, dict[str, float | None]]:
@@ -36,7 +44,7 @@ def effect_stderr(stage: Stage, train: Problem) -> dict[str, dict[str, float | N
         return {}
     mask = jnp.asarray(_mask(train.free, stage.effects), train.mask.dtype)
     p = score_problem(eqx.tree_at(lambda q: q.mask, train, mask))
-    unc = uncertainty_at(p, stage.y, stage.values, int(np.count_nonzero(np.asarray(p.weight))))
+    unc = uncertainty_at(p, stage.y, stage.values, int(np.count_nonzero(np.asarray(p.weight))), method=METHOD)
     z = np.asarray(stage.y[0], float)
     cols = [train.free.index(n) for n in unc.names]
     out = {}

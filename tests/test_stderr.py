@@ -11,7 +11,7 @@ import pytest
 import identification._stage as S
 from identification._candidates import score_problem
 from identification._fit import DEFAULT_OPTIONS, initial_point
-from identification._stderr import effect_stderr
+from identification._stderr import METHOD, effect_stderr
 from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -36,7 +36,7 @@ def _covariance(train, effects, vals):
     mask = jnp.asarray(S._mask(train.free, effects), train.mask.dtype)
     p = score_problem(dataclasses.replace(train, mask=mask))
     y = initial_point(p, vals)
-    unc = uncertainty_at(p, y, vals, int(np.count_nonzero(np.asarray(p.weight))))
+    unc = uncertainty_at(p, y, vals, int(np.count_nonzero(np.asarray(p.weight))), method=METHOD)
     return p, y, unc
 
 
