@@ -5,7 +5,7 @@ Gauss-Newton covariance of the fitted coordinates, s^2 tau (A^T A)^-1
 (`uncertainty_at`'s "gn": the residuals' noise scale, their autocorrelation
 time), is carried to each effect's public
 parameters p = g(z) by the delta method, Cov_p = G Cov_z G^T with
-G = dp/dz by central differences (asymmetric friction's f_up = f_c + f_asym
+G = dp/dz by forward-mode autodiff (asymmetric friction's f_up = f_c + f_asym
 takes f_c's variance and the covariance too). The Jacobian is the score
 test's compiled program (`score_problem`: every column), so nothing new is
 compiled.
@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -26,7 +27,6 @@ from ._fit import Problem, values_of
 from ._stage import Stage, _mask
 from ._uncertainty import uncertainty_at
 
-STEP = 1e-6  # central-difference step in the fitted coordinates (scaled: log, logit, linear / scale)
 # Not the fit command's cluster sandwich: over the training span's 21 windows it
 # was noisy and low. On 16 runs of one benchmark rig (excitation and noise
 # varied, experiments/diagnose_stderr.py) the spread of guide friction's
@@ -45,7 +45,7 @@ def effect_stderr(stage: Stage, train: Problem) -> dict[str, dict[str, float | N
     mask = jnp.asarray(_mask(train.free, stage.effects), train.mask.dtype)
     p = score_problem(eqx.tree_at(lambda q: q.mask, train, mask))
     unc = uncertainty_at(p, stage.y, stage.values, int(np.count_nonzero(np.asarray(p.weight))), method=METHOD)
-    z = np.asarray(stage.y[0], float)
+    z = jnp.asarray(stage.y[0], p.mask.dtype)
     cols = [train.free.index(n) for n in unc.names]
     out = {}
     for e in stage.effects:
@@ -53,15 +53,8 @@ def effect_stderr(stage: Stage, train: Problem) -> dict[str, dict[str, float | N
         if any(n not in unc.names or not unc.identifiable[n] for n in EFFECTS[e].internal):
             out[e] = dict.fromkeys(names)
             continue
-        G = np.zeros((len(names), len(cols)))
-        for j, k in enumerate(cols):
-            pub = []
-            for h in (STEP, -STEP):
-                zk = z.copy()
-                zk[k] += h
-                vals = {n: float(v) for n, v in values_of(p, jnp.asarray(zk, p.mask.dtype)).items()}
-                pub.append(effect_to_public(e, vals))
-            G[:, j] = [(pub[0][n] - pub[1][n]) / (2 * STEP) for n in names]
+        dp = jax.jacfwd(lambda zz, e=e: effect_to_public(e, values_of(p, zz)))(z)
+        G = np.stack([np.asarray(dp[n])[cols] for n in names])
         var = np.einsum("ij,jk,ik->i", G, unc.cov_z, G)
         # a parameter it depends on that is not identifiable: no number
         blind = [
