@@ -208,10 +208,9 @@ def _report(
     stiff = stiffness_warning(final.values, log.meta.rig, h)
     if stiff:
         report["warnings"].append(stiff)
-    report["warnings"] += coverage_warnings({"x": log.x, "theta": log.theta}, n_train)
-    reach = {
-        c: (float(np.min(a[n_train:])), float(np.max(a[n_train:]))) for c, a in (("x", log.x), ("theta", log.theta))
-    }
+    covered = {"x": log.x, "theta": log.theta}
+    report["warnings"] += coverage_warnings(covered, n_train)
+    reach = {c: (float(np.min(a[n_train:])), float(np.max(a[n_train:]))) for c, a in covered.items()}
     report["summary"] = _summary(report, located, accepted, findings, correction, final_corr, reach)
     return report
 
