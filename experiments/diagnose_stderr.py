@@ -1,6 +1,7 @@
 """Calibration of the diagnosis's standard errors of an accepted effect.
 
-    python experiments/diagnose_stderr.py [--seeds 8] [--duration 60] [-o PATH]
+    python experiments/diagnose_stderr.py [--seeds 8] [--duration 60]
+        [--vary noise|excitation] [--method gn|channels] [--effects ...] [-o PATH]
 
 One random rig of the blind benchmark's kind (experiments/scenarios.py, seed
 7000) per effect, with the effect at a moderate size; the same rig for every
@@ -9,8 +10,7 @@ run, and the same excitation with only the sensor noise differing
 the encoders' quantisation errors, fixed by the trajectory, move then). Each log is
 diagnosed blind; for each public parameter of the effect named: the spread of
 the estimates across noise seeds against the median standard error reported
-(`findings[].params_stderr`, cluster-robust Gauss-Newton over the training
-windows carried by the delta method), and how often the truth lies within +-2
+(`findings[].params_stderr`, identification/_stderr.py), and how often the truth lies within +-2
 reported standard errors. Synthetic rigs (tsa_jax.synth), not real ones.
 """
 
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -32,7 +33,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 
+import identification._diagnose as D  # noqa: E402
 from identification._diagnose import diagnose_log  # noqa: E402
+from identification._stderr import METHOD, effect_stderr  # noqa: E402
 from tsa_jax._effects import effect_to_public  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
@@ -52,10 +55,18 @@ def main(argv=None):
         help="what differs between a rig's runs: the sensor noise alone, or the excitation too (which moves "
         "the encoders' quantisation errors, the same for every noise seed of one excitation)",
     )
+    p.add_argument(
+        "--method",
+        choices=("gn", "channels"),
+        default=METHOD,
+        help=f"effect_stderr's method (default {METHOD}, the diagnosis's)",
+    )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "diagnose_stderr.json")
     args = p.parse_args(argv)
+    D.effect_stderr = functools.partial(effect_stderr, method=args.method)
     out, t0 = {}, time.perf_counter()
-    for k, effect in enumerate(args.effects.split(",")):
+    for effect in args.effects.split(","):
+        k = EFFECTS.index(effect)  # each effect its own rig, whichever are run
         rng = np.random.default_rng(7000 + k)
         rig, values = scenarios.random_rig(rng)
         size = scenarios.log_between(*scenarios.SIZES[effect][1:3], FRACTION)
@@ -99,6 +110,7 @@ def main(argv=None):
         "effects": out,
         "seeds": args.seeds,
         "vary": args.vary,
+        "method": args.method,
         "duration_s": args.duration,
         "wall_s": time.perf_counter() - t0,
         "note": "synthetic rigs (tsa_jax.synth); "

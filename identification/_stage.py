@@ -42,6 +42,9 @@ class Stage:
     y: tuple
     values: dict
     val: dict
+    # (logs, C) the noise levels whose inverse weighs the channels in the
+    # objective `y` solves; None: the training problem's (the baseline's)
+    sigma: np.ndarray | None = None
 
 
 def _own(effects) -> set[str]:
@@ -169,7 +172,8 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
         mask=mask,
         columns=train.columns,
     )
-    return _stage(effects, train, val, mask, res.solution[0], res.solution[1])
+    # fitted with the log's noise estimates as weights, not the baseline's
+    return dataclasses.replace(_stage(effects, train, val, mask, res.solution[0], res.solution[1]), sigma=res.sigma)
 
 
 def _gain(before: dict, after: dict) -> float:

@@ -8,7 +8,10 @@ are not (quantisation of a slow signal, small model errors that persist along a
 trajectory), so the default is the cluster-robust sandwich over windows,
 Cov = (A^T A)^-1 (sum_w g_w g_w^T) (A^T A)^-1 with g_w = A_w^T r_w, which holds
 whatever the correlation inside a window. (`method="gn"` instead inflates the
-plain estimate by the residuals' integrated autocorrelation time.)
+plain estimate by the residuals' integrated autocorrelation time;
+`method="channels"` is the sandwich Cov = (A^T A)^-1 (sum_c s_c^2 tau_c
+A_c^T A_c) (A^T A)^-1 with each channel c's own noise scale and
+autocorrelation time, for weights that are not the noise's.)
 
 A parameter is *not identifiable* when its relative standard error exceeds a
 threshold, or when it carries weight in a near-null direction of the global
@@ -38,6 +41,9 @@ class Uncertainty:
     correlation: np.ndarray  # between the global parameters in `names`
     cov_z: np.ndarray  # their covariance in the fitted coordinates
     names: tuple[str, ...]  # the free parameters the outputs depend on
+    # their Gauss-Newton step -(A^T A)^-1 A^T r from the point given: how far
+    # the optimum of the linearised problem lies (0 at a converged fit)
+    step_z: np.ndarray | None = None
 
     def mark_unresolved(self, name: str, reason: str) -> None:
         """A parameter held (not fitted) because the data cannot resolve it."""
@@ -54,9 +60,10 @@ class Uncertainty:
         }
 
 
-def _autocorrelation_time(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) -> float:
-    """Mean integrated autocorrelation time of the scored residuals along the
-    windows, per channel (Sokal's window: stop at the first non-positive rho)."""
+def _channel_taus(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) -> list[float | None]:
+    """Integrated autocorrelation time of the scored residuals `r` (W, L, C)
+    along the windows, per channel (Sokal's window: stop at the first
+    non-positive rho); None for a channel with nothing scored."""
     taus = []
     W, L, C = r.shape
     for c in range(C):
@@ -64,6 +71,7 @@ def _autocorrelation_time(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) 
         m = weight[..., c] > 0
         denom = np.sum((x * m) ** 2)
         if denom == 0:
+            taus.append(None)
             continue
         tau = 1.0
         for k in range(1, min(max_lag, L - 1)):
@@ -73,7 +81,27 @@ def _autocorrelation_time(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) 
                 break
             tau += 2.0 * rho
         taus.append(tau)
+    return taus
+
+
+def _autocorrelation_time(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) -> float:
+    """The mean over channels of `_channel_taus`."""
+    taus = [t for t in _channel_taus(r, weight, max_lag) if t is not None]
     return float(np.mean(taus)) if taus else 1.0
+
+
+def channel_meat(A: np.ndarray, r: np.ndarray, channel: np.ndarray, taus, dof_ratio: float = 1.0) -> np.ndarray:
+    """sum_c s_c^2 tau_c A_c^T A_c: the covariance of A^T e for noise e white
+    within each channel c (rows `channel == c`) with variance s_c^2 =
+    r_c.r_c / (n_c dof_ratio), inflated by its autocorrelation time tau_c."""
+    meat = np.zeros((A.shape[1], A.shape[1]))
+    for c, tau in enumerate(taus):
+        rows = channel == c
+        if tau is None or not rows.any():
+            continue
+        s2 = float(r[rows] @ r[rows]) / (np.count_nonzero(rows) * dof_ratio)
+        meat += s2 * tau * (A[rows].T @ A[rows])
+    return meat
 
 
 def uncertainty(
@@ -128,8 +156,18 @@ def uncertainty_at(
         cov = (inv @ meat @ inv)[:n_glob, :n_glob]
     elif method == "gn":
         cov = s2 * tau * inv[:n_glob, :n_glob]
+    elif method == "channels":
+        # Each channel its own noise scale and correlation time: the fit's
+        # weights need not be the noise's (under the diagnosis's refits the
+        # current's mean squared residual was 0.2 and the twist's 0.9).
+        W, L, C = problem.weight.shape
+        scored = np.asarray(problem.weight).ravel() > 0
+        channel = np.tile(np.arange(C), W * L)
+        taus = _channel_taus(r.reshape(W, L, C), np.asarray(problem.weight))
+        meat = channel_meat(A[scored], r[scored], channel[scored], taus, dof / n)
+        cov = (inv @ meat @ inv)[:n_glob, :n_glob]
     else:
-        raise ValueError(f"unknown method {method!r} (cluster, gn)")
+        raise ValueError(f"unknown method {method!r} (cluster, gn, channels)")
     se_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
 
     # Global information with the nuisances eliminated (Schur complement).
@@ -193,7 +231,8 @@ def uncertainty_at(
         correlation=corr,
         cov_z=cov,
         names=names,
+        step_z=-(inv @ (A.T @ r))[:n_glob],
     )
 
 
-__all__ = ["Uncertainty", "uncertainty", "uncertainty_at"]
+__all__ = ["Uncertainty", "channel_meat", "uncertainty", "uncertainty_at"]

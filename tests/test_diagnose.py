@@ -5,6 +5,8 @@ report keeps the tsa-diagnosis/1 contract."""
 import json
 import math
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,11 +14,13 @@ import identification._correction_stage as C
 import identification._diagnose as D
 import identification._stage as S
 import identification._withdraw as W
+from identification._candidates import score_problem
 from identification._diagnose import diagnose_log, validation_loss
-from identification._fit import initial_point
+from identification._fit import initial_point, jacobian, residuals
 from identification._report import _summary
 from identification._stage import _moved
 from identification._thresholds import ACCEPT_REL
+from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
@@ -44,6 +48,7 @@ SIZE_REL = {"nonlinear_stiffness": 0.95}
 _CACHE = {}
 _LOGS = {}
 _CORRECTION_CALLS = {}
+_STDERR_CALLS = {}
 
 
 def _diagnose(name, **cfg):
@@ -58,12 +63,20 @@ def _diagnose(name, **cfg):
             calls.append((args, kw))
             return real(*args, **kw)
 
-        D._fit_correction = spy
+        # ... and the stage and training problem the standard errors are taken at
+        real_se, se_calls = D.effect_stderr, []
+
+        def se_spy(stage, train):
+            se_calls.append((stage, train))
+            return real_se(stage, train)
+
+        D._fit_correction, D.effect_stderr = spy, se_spy
         try:
             _CACHE[name] = (diagnose_log(log, f"{name}.csv", progress=False), truth)
         finally:
-            D._fit_correction = real
+            D._fit_correction, D.effect_stderr = real, real_se
         _CORRECTION_CALLS[name] = calls
+        _STDERR_CALLS[name] = se_calls
     return _CACHE[name]
 
 
@@ -79,6 +92,41 @@ def test_each_catalogue_effect_is_named(effect):
     assert report["final"]["val_loss"] < report["baseline"]["val_loss"]
     if effect != "nonlinear_stiffness":  # there no single region stands out of the noise
         assert report["mismatch"], "the mismatch is located"
+
+
+def test_the_standard_errors_are_taken_where_the_final_fit_is_an_optimum():
+    """The leaders' refit weighs the channels by the log's noise estimates, not
+    the baseline's: its solution is stationary under those weights (the
+    Gauss-Newton step on u_dz under a twentieth of its standard error), not
+    under the training problem's, and "channels" gives `uncertainty_at`'s error
+    there."""
+    report, _ = _diagnose("deadzone", seed=11, values=effects_from_public({"deadzone": CASES["deadzone"]}))
+    ((stage, train),) = _STDERR_CALLS["deadzone"]
+    assert stage.effects == ("deadzone",) and stage.sigma is not None
+
+    def step_and_error(weighted):
+        p = score_problem(eqx.tree_at(lambda q: q.mask, train, jnp.asarray(S._mask(train.free, stage.effects))))
+        if weighted:
+            p = eqx.tree_at(lambda q: q.weight, p, jnp.where(p.weight > 0, 1.0 / jnp.asarray(stage.sigma[0]), 0.0))
+        n = int(np.prod(p.weight.shape))
+        r = np.asarray(residuals(stage.y, p))[:n]
+        jz, jn = jacobian(stage.y, p)
+        active = np.asarray(p.mask) > 0
+        A = np.concatenate([np.asarray(jz)[:n][:, active], np.asarray(jn)[:n].reshape(n, -1)], axis=1)
+        step = np.linalg.lstsq(A, -r, rcond=None)[0]
+        unc = uncertainty_at(p, stage.y, stage.values, int(np.count_nonzero(np.asarray(p.weight))), method="channels")
+        j = [f for f, a in zip(p.free, active, strict=True) if a].index("u_dz")
+        return step[j], unc
+
+    step, unc = step_and_error(True)
+    se = unc.stderr["u_dz"]
+    got = D.effect_stderr(stage, train, "channels")["deadzone"]["u_dz"]
+    k = unc.names.index("u_dz")
+    assert abs(step) < 0.05 * np.sqrt(unc.cov_z[k, k])  # in the fitted coordinate
+    assert abs(step_and_error(False)[0]) > 10 * abs(step)
+    assert got == pytest.approx(se, rel=2e-3)  # with the step's d^2 < 0.0025 se^2
+    found = next(f for f in report["findings"] if f["accepted"])  # the report's: METHOD's
+    assert found["params_stderr"]["u_dz"] == pytest.approx(D.effect_stderr(stage, train)["deadzone"]["u_dz"])
 
 
 def test_control_accepts_nothing():
