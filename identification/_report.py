@@ -256,11 +256,21 @@ def _public_params(values: dict, effects) -> dict:
     return out
 
 
+def _asymmetric_words(p: dict) -> str:
+    """The larger of the two frictions first, whichever direction it is."""
+    if p["f_up"] >= p["f_down"]:
+        return (
+            f"the load rises against {p['f_up']:.2f} N of guide friction but falls against "
+            f"only {p['f_down']:.2f} N: the guide friction is asymmetric"
+        )
+    return (
+        f"the load falls against {p['f_down']:.2f} N of guide friction but rises against "
+        f"only {p['f_up']:.2f} N: the guide friction is asymmetric"
+    )
+
+
 _WORDS = {
-    "asymmetric_friction": lambda p: (
-        f"the load rises against {p['f_up']:.2f} N of guide friction but falls against "
-        f"only {p['f_down']:.2f} N: the guide friction is asymmetric"
-    ),
+    "asymmetric_friction": _asymmetric_words,
     "strand_friction": lambda p: (
         f"twisting takes {100 * p['mu_s']:.0f} % more string torque than untwisting gives "
         "back: there is friction among the strands"
