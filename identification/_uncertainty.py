@@ -43,7 +43,7 @@ class Uncertainty:
     names: tuple[str, ...]  # the free parameters the outputs depend on
     # their Gauss-Newton step -(A^T A)^-1 A^T r from the point given: how far
     # the optimum of the linearised problem lies (0 at a converged fit)
-    step_z: np.ndarray | None = None
+    step_z: np.ndarray
 
     def mark_unresolved(self, name: str, reason: str) -> None:
         """A parameter held (not fitted) because the data cannot resolve it."""
@@ -82,12 +82,6 @@ def _channel_taus(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) -> list[
             tau += 2.0 * rho
         taus.append(tau)
     return taus
-
-
-def _autocorrelation_time(r: np.ndarray, weight: np.ndarray, max_lag: int = 30) -> float:
-    """The mean over channels of `_channel_taus`."""
-    taus = [t for t in _channel_taus(r, weight, max_lag) if t is not None]
-    return float(np.mean(taus)) if taus else 1.0
 
 
 def channel_meat(A: np.ndarray, r: np.ndarray, channel: np.ndarray, taus, dof_ratio: float = 1.0) -> np.ndarray:
@@ -142,7 +136,9 @@ def uncertainty_at(
     n = scored
     dof = max(n - A.shape[1], 1)
     s2 = float(r @ r) / dof
-    tau = _autocorrelation_time(r.reshape(problem.weight.shape), np.asarray(problem.weight))
+    taus = _channel_taus(r.reshape(problem.weight.shape), np.asarray(problem.weight))
+    seen_taus = [t for t in taus if t is not None]
+    tau = float(np.mean(seen_taus)) if seen_taus else 1.0  # the mean over channels
     info = A.T @ A
     evals, evecs = np.linalg.eigh(info)
     keep = evals > evals.max() * 1e-14
@@ -161,10 +157,9 @@ def uncertainty_at(
         # weights need not be the noise's (under the diagnosis's refits the
         # current's mean squared residual was 0.2 and the twist's 0.9).
         W, L, C = problem.weight.shape
-        scored = np.asarray(problem.weight).ravel() > 0
+        rows = np.asarray(problem.weight).ravel() > 0
         channel = np.tile(np.arange(C), W * L)
-        taus = _channel_taus(r.reshape(W, L, C), np.asarray(problem.weight))
-        meat = channel_meat(A[scored], r[scored], channel[scored], taus, dof / n)
+        meat = channel_meat(A[rows], r[rows], channel[rows], taus, dof / n)
         cov = (inv @ meat @ inv)[:n_glob, :n_glob]
     else:
         raise ValueError(f"unknown method {method!r} (cluster, gn, channels)")

@@ -16,7 +16,7 @@ import identification._stage as S
 import identification._withdraw as W
 from identification._candidates import score_problem
 from identification._diagnose import diagnose_log, validation_loss
-from identification._fit import initial_point, jacobian, residuals
+from identification._fit import initial_point
 from identification._report import _summary
 from identification._stage import _moved
 from identification._thresholds import ACCEPT_REL
@@ -104,26 +104,21 @@ def test_the_standard_errors_are_taken_where_the_final_fit_is_an_optimum():
     ((stage, train),) = _STDERR_CALLS["deadzone"]
     assert stage.effects == ("deadzone",) and stage.sigma is not None
 
-    def step_and_error(weighted):
+    def linearised(weighted):
+        """`uncertainty_at` there, and its Gauss-Newton step on u_dz (checked
+        against a least-squares step in test_stderr.py)."""
         p = score_problem(eqx.tree_at(lambda q: q.mask, train, jnp.asarray(S._mask(train.free, stage.effects))))
         if weighted:
             p = eqx.tree_at(lambda q: q.weight, p, jnp.where(p.weight > 0, 1.0 / jnp.asarray(stage.sigma[0]), 0.0))
-        n = int(np.prod(p.weight.shape))
-        r = np.asarray(residuals(stage.y, p))[:n]
-        jz, jn = jacobian(stage.y, p)
-        active = np.asarray(p.mask) > 0
-        A = np.concatenate([np.asarray(jz)[:n][:, active], np.asarray(jn)[:n].reshape(n, -1)], axis=1)
-        step = np.linalg.lstsq(A, -r, rcond=None)[0]
         unc = uncertainty_at(p, stage.y, stage.values, int(np.count_nonzero(np.asarray(p.weight))), method="channels")
-        j = [f for f, a in zip(p.free, active, strict=True) if a].index("u_dz")
-        return step[j], unc
+        return unc.step_z[unc.names.index("u_dz")], unc
 
-    step, unc = step_and_error(True)
+    step, unc = linearised(True)
     se = unc.stderr["u_dz"]
     got = D.effect_stderr(stage, train, "channels")["deadzone"]["u_dz"]
     k = unc.names.index("u_dz")
     assert abs(step) < 0.05 * np.sqrt(unc.cov_z[k, k])  # in the fitted coordinate
-    assert abs(step_and_error(False)[0]) > 10 * abs(step)
+    assert abs(linearised(False)[0]) > 10 * abs(step)
     assert got == pytest.approx(se, rel=2e-3)  # with the step's d^2 < 0.0025 se^2
     found = next(f for f in report["findings"] if f["accepted"])  # the report's: METHOD's
     assert found["params_stderr"]["u_dz"] == pytest.approx(D.effect_stderr(stage, train)["deadzone"]["u_dz"])
