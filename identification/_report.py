@@ -16,11 +16,16 @@ from ._stage import (
     Stage,
     _moved,
 )
-from ._thresholds import (
-    ACCEPT_REL,
-    POOR_NRMSE,
-)
+from ._thresholds import ACCEPT_REL
 from ._tsa import stiffness_warning
+from ._warnings import (
+    _COVERED,
+    STILL_CHANNELS,
+    coverage_warnings,
+    poor_fit_warnings,
+    still_channels,
+    still_warnings,
+)
 
 SCHEMA = "tsa-diagnosis/1"
 
@@ -157,6 +162,7 @@ def _report(
     scores,
     left_patterns,
     h,
+    sigma,
 ) -> dict:
     t = log.t
     split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
@@ -198,13 +204,9 @@ def _report(
         }
         if final_corr:
             final_block["correction"] = "learned (see correction)"
-    report["warnings"] = [
-        f"the baseline predicts the validation {L.NAMES[c]} poorly (RMS error {100 * v:.0f} % of its spread): "
-        "its parameters may sit in a wrong optimum that the training windows' state corrections hide; "
-        "compare them with what the rig should have before trusting the diagnosis"
-        for c, v in base.val["val_nrmse"].items()
-        if v > POOR_NRMSE
-    ]
+    noise = dict(zip(L.CHANNELS, sigma, strict=True))
+    still = still_channels({c: getattr(log, c)[n_train:] for c in STILL_CHANNELS}, noise)
+    report["warnings"] = still_warnings(still) + poor_fit_warnings(base.val["val_nrmse"], still)
     stiff = stiffness_warning(final.values, log.meta.rig, h)
     if stiff:
         report["warnings"].append(stiff)
@@ -213,40 +215,6 @@ def _report(
     reach = {c: (float(np.min(a[n_train:])), float(np.max(a[n_train:]))) for c, a in covered.items()}
     report["summary"] = _summary(report, located, accepted, findings, correction, final_corr, reach)
     return report
-
-
-# Where the validation span goes beyond the training span's range for more than
-# this share of its samples (by more than COVERAGE_MARGIN of the range), its
-# prediction there is an extrapolation: a mismatch that lives there cannot be
-# fitted, and its validation loss says more about the range than the model.
-COVERAGE_SHARE = 0.05
-COVERAGE_MARGIN = 0.02
-_COVERED = {"x": ("load position", 1e3, "mm"), "theta": ("twist", 1.0, "rad")}
-
-
-def coverage_warnings(channels: dict, n_train: int) -> list[str]:
-    """A warning per channel of `channels` (name -> measured series; x and theta)
-    whose validation samples (from `n_train` on) lie beyond the training span's
-    range [min, max], widened by COVERAGE_MARGIN of its width, for more than
-    COVERAGE_SHARE of them."""
-    out = []
-    for c, a in channels.items():
-        words, k, unit = _COVERED[c]
-        a = np.asarray(a, float)
-        tr, va = a[:n_train], a[n_train:]
-        lo, hi = float(tr.min()), float(tr.max())
-        pad = COVERAGE_MARGIN * max(hi - lo, 1e-300)
-        above, below = float(np.mean(va > hi + pad)), float(np.mean(va < lo - pad))
-        for share, side, edge, far in ((above, "above", hi, va.max()), (below, "below", lo, va.min())):
-            if share > COVERAGE_SHARE:
-                out.append(
-                    f"for {100 * share:.0f} % of the validation span the {words} is {side} anywhere the training "
-                    f"span took it (to {k * far:.3g} {unit}, against {k * edge:.3g} {unit}): there the prediction "
-                    "is an extrapolation, and a mismatch found only there cannot be fitted from the training "
-                    f"span; to fit one there, record a log whose first {100 * n_train / a.size:.0f} % covers "
-                    "that range"
-                )
-    return out
 
 
 def _public_params(values: dict, effects) -> dict:

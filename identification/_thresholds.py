@@ -42,3 +42,14 @@ REPORT_Z = 5.0
 # itself is suspect (seen once in a blind run: a stuck-load optimum, k_s and f_c
 # an order of magnitude off, that fit the training span to the noise).
 POOR_NRMSE = 0.5
+# A load channel whose standard deviation over the validation span is under
+# STILL_RATIO times its noise: a perfect model's nrmse there is over 1/STILL_RATIO
+# and the validation loss mostly that noise (a warning; the decisions stay the
+# contract's). experiments/still_load.py (still_load.json): on 30 random rigs of
+# the blind benchmark's kind with its closed-loop multisine the smallest ratios
+# were 12.7 (force) and 166 (position), none warned; with open-loop 3 V steps on
+# the same rigs 15 of 30 warned (down to 0.93 and 2.0). On one step log whose
+# force's ratio was 1.7 a 0.245 V dead band, refitted to 0.2449 V, halved the
+# twist's error but lost 5.7 % on the validation loss through the load position,
+# and asymmetric friction that was not there won 2.9 %.
+STILL_RATIO = 2.5

@@ -1,9 +1,9 @@
 """The report's warning when the validation span leaves the training span's
-range (identification/_report.py); NumPy only."""
+range (identification/_warnings.py); NumPy only."""
 
 import numpy as np
 
-from identification._report import COVERAGE_SHARE, coverage_warnings
+from identification._warnings import COVERAGE_SHARE, coverage_warnings
 
 
 def _stroke(top_train, top_val, n=1000, n_train=700):

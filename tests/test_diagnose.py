@@ -16,6 +16,7 @@ import identification._stage as S
 import identification._withdraw as W
 from identification._candidates import score_problem
 from identification._diagnose import diagnose_log, validation_loss
+from identification._filters import noise_std
 from identification._fit import initial_point
 from identification._report import _summary
 from identification._stage import _moved
@@ -130,6 +131,23 @@ def test_control_accepts_nothing():
     assert not any(f["accepted"] for f in report["findings"])
     assert "correction" not in report["final"]
     assert "No missing physics" in report["summary"] or "No catalogue effect" in report["summary"]
+    assert not any("hardly moves" in w for w in report["warnings"])  # the multisine moves the load
+
+
+def test_a_validation_span_where_the_load_hardly_moves_is_said_so():
+    """Open-loop 1 V steps on the soft-spring rig: the force's spread over the
+    validation span is under twice its noise. The warning says so with the
+    log's own figures, and the baseline is not blamed for the force's nrmse."""
+    report, _ = _diagnose("still load", excitation="steps", step_v=1.0, seed=4)
+    log = _LOGS["still load"]
+    n_train = int(round(0.7 * len(log)))
+    spread, noise = float(np.std(log.f[n_train:])), float(noise_std(log.f, log.meta.sensors["f_N"]["quantum"]))
+    assert spread < 2.0 * noise
+    (w,) = [w for w in report["warnings"] if "hardly moves" in w]
+    assert f"force's standard deviation there is {spread:.2g} N, {spread / noise:.1f} times its noise" in w
+    assert "load position" not in w  # it moves: more than STILL_RATIO times its quantisation
+    assert not any("predicts the validation force poorly" in w for w in report["warnings"])
+    assert w in report["summary"]
 
 
 def test_off_catalogue_mismatch_is_located_and_corrected():
