@@ -51,6 +51,7 @@ from ._stage import (
     EFFECT_PARAMS,
     Stage,
     _gain,
+    _inside,
     _mask,
     _most_active,
     _moved,
@@ -204,9 +205,12 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     findings, accepted = [], ()
     gains = {e: _gain(stages[()].val, singles[(e,)].val) for e in effects}
     # The screening fits held the window nuisances: refit the leading candidates
-    # in full (the baseline's compiled solver) and judge them on that.
+    # in full (the baseline's compiled solver) and judge them on that. Their
+    # screening value need not be large: in blind run 25 a 0.074 V dead band
+    # screened at 0.0046 V (+1.7 %), under `_moved`'s hundredth of its scale,
+    # and was named nowhere; refitted, 0.0743 V (+7.9 %).
     ranked = sorted(effects, key=lambda e: -gains[e])
-    leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > REFIT_REL and _moved(singles[(e,)].values, e)]
+    leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > REFIT_REL and _inside(singles[(e,)].values, e)]
     for e in leaders:
         singles[(e,)] = _refit(models, datas, free, singles[(e,)], (e,), train, val, opts, n_train)
         gains[e] = _gain(stages[()].val, singles[(e,)].val)

@@ -184,20 +184,22 @@ def _gain(before: dict, after: dict) -> float:
     return 1.0 - after["val_loss"] / before["val_loss"]
 
 
-def _moved(values: dict, effect: str) -> bool:
-    """The fitted effect is physical and not negligible: inside its parameter's
-    bounds (a dead band, a delay, Coulomb friction... are not negative; nor is
-    the guide friction either way) and at least a hundredth of its typical scale
-    (`ParamSpec.scale`)."""
+def _inside(values: dict, effect: str) -> bool:
+    """The fitted effect is physical: inside its parameter's bounds (a dead
+    band, a delay, Coulomb friction... are not negative), and guide friction
+    does not push the load along either way."""
     for n in EFFECTS[effect].internal:
         s = T.SPECS[n]
         if not s.lower <= values[n] <= s.upper:
             return False
-    # Guide friction that pushes the load along is no friction: in blind run 8 a
-    # cable's pull was taken for f_down = -0.89 N.
-    if effect == "asymmetric_friction" and min(effect_to_public(effect, values).values()) < 0:
-        return False
-    return any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
+    # in blind run 8 a cable's pull was taken for f_down = -0.89 N
+    return not (effect == "asymmetric_friction" and min(effect_to_public(effect, values).values()) < 0)
+
+
+def _moved(values: dict, effect: str) -> bool:
+    """The fitted effect is physical (`_inside`) and not negligible: at least a
+    hundredth of its typical scale (`ParamSpec.scale`)."""
+    return _inside(values, effect) and any(abs(values[n]) > 0.01 * T.SPECS[n].scale for n in EFFECTS[effect].internal)
 
 
 def _physical(values: dict, effects) -> bool:

@@ -14,6 +14,7 @@ import identification._correction_stage as C
 import identification._diagnose as D
 import identification._stage as S
 import identification._withdraw as W
+import tsa_jax as T
 from identification._candidates import score_problem
 from identification._diagnose import diagnose_log, validation_loss
 from identification._filters import noise_std
@@ -93,6 +94,29 @@ def test_each_catalogue_effect_is_named(effect):
     assert report["final"]["val_loss"] < report["baseline"]["val_loss"]
     if effect != "nonlinear_stiffness":  # there no single region stands out of the noise
         assert report["mismatch"], "the mismatch is located"
+
+
+def test_a_small_dead_band_whose_screening_stays_negligible_is_refitted_and_named(monkeypatch):
+    """A 0.03 V dead band: the screening (window states held) stops at about a
+    tenth of it, under `_moved`'s hundredth of its scale, yet gains beyond
+    REFIT_REL; refitted in full it is found (blind run 25 missed a 0.074 V one
+    this way, true model 7.9 % better)."""
+    refits, real = [], D._refit
+
+    def spy(models, datas, free, stage, effects, *args):
+        refits.append((effects, dict(stage.values)))
+        return real(models, datas, free, stage, effects, *args)
+
+    monkeypatch.setattr(D, "_refit", spy)
+    log, _ = generate(
+        SynthConfig(rig=RIG, duration_s=DURATION, seed=11, values=effects_from_public({"deadzone": {"u_dz": 0.03}}))
+    )
+    report = diagnose_log(log, "small dead band.csv", progress=False)
+    screened = dict(refits)[("deadzone",)]["u_dz"]  # what the screening left
+    assert 0 < screened < 0.01 * T.SPECS["u_dz"].scale and not _moved({"u_dz": screened}, "deadzone")
+    assert report["final"]["effects"] == ["deadzone"], report["summary"]
+    found = next(f for f in report["findings"] if f["accepted"])
+    assert found["params"]["u_dz"] == pytest.approx(0.03, rel=0.02) and found["improvement"] > ACCEPT_REL
 
 
 def test_the_standard_errors_are_taken_where_the_final_fit_is_an_optimum():
