@@ -234,7 +234,11 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         ref = _stage(accepted, train, val, masks2[-1], zs2[-1], first.y[1])
         g2 = {e: _gain(ref.val, pairs[e].val) for e in others}
         e2 = max(others, key=lambda e: g2[e])
-        if g2[e2] > SECOND_REL and _moved(pairs[e2].values, e2):
+        # refitted past REFIT_REL as the first's leaders are, at any physical
+        # size, and judged on SECOND_REL after: with SECOND_REL on the held
+        # screening, a 0.03 V dead band beside asymmetric friction screened at
+        # 0.0035 V, +0.34 %, and was missed; refitted, 0.03004 V, +18 %
+        if g2[e2] > REFIT_REL and _inside(pairs[e2].values, e2):
             st2 = _refit(models, datas, free, pairs[e2], (accepted[0], e2), train, val, opts, n_train)
             g2[e2] = _gain(first.val, st2.val)
             # Both effects physical after the refit, not only in the screening: on

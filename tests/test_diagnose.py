@@ -558,6 +558,23 @@ def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     assert "is within what noise gives" in summary(0.021 * ACCEPT_REL, False)
 
 
+def test_two_effects_are_named_by_forward_selection_a_small_second_too():
+    """Asymmetric guide friction with a 0.03 V dead band beside it: the first is
+    named, then the dead band by forward selection, though its held screening
+    beside the first gains only about 0.3 % (under SECOND_REL) at a tenth of
+    its size; refitted, both sizes are found."""
+    truth = {"asymmetric_friction": CASES["asymmetric_friction"], "deadzone": {"u_dz": 0.03}}
+    log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=11, values=effects_from_public(truth)))
+    report = diagnose_log(log, "two effects.csv", progress=False, allow_correction=False)
+    assert sorted(report["final"]["effects"]) == sorted(truth), report["summary"]
+    second = next(f for f in report["findings"] if f["accepted"] and f["second"])
+    assert second["effect"] == "deadzone" and second["improvement"] > 0.1  # over the first alone
+    final = report["final"]["params"]
+    assert final["u_dz"] == pytest.approx(0.03, rel=0.02)
+    for k, v in CASES["asymmetric_friction"].items():
+        assert final[k] == pytest.approx(v, rel=0.05), (k, final[k])
+
+
 def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(monkeypatch):
     """The screening's pair passed `_moved`, but its full refit is what would be
     accepted: there both effects must stay physical. On a log with guide
