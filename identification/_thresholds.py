@@ -30,6 +30,7 @@ SECOND_REL = 0.01
 CORRECTION_REL = 0.05
 STRUCTURE_Z = 4.0
 REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
+# (and, past REFIT_REL too, the best pair of the second effect's screening)
 # ... if their screening gain (window states held) passes REFIT_REL: screening
 # understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
 # 0.8 % refitted; blind run 16: another screened at 0.2 %, under the bar then,

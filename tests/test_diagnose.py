@@ -576,7 +576,7 @@ def test_two_effects_are_named_by_forward_selection_a_small_second_too():
 
 
 def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(monkeypatch):
-    """The screening's pair passed `_moved`, but its full refit is what would be
+    """The screening's pair passed its gate, but its full refit is what would be
     accepted: there both effects must stay physical. On a log with guide
     friction asymmetric and motor Coulomb friction, each pair's refit comes
     back with the guide friction pushing the load on its way down (f_down =
