@@ -233,28 +233,34 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         # against the first effect refitted the same way (the batch's last row)
         ref = _stage(accepted, train, val, masks2[-1], zs2[-1], first.y[1])
         g2 = {e: _gain(ref.val, pairs[e].val) for e in others}
-        e2 = max(others, key=lambda e: g2[e])
-        # refitted past REFIT_REL as the first's leaders are, at any physical
-        # size, and judged on SECOND_REL after: with SECOND_REL on the held
-        # screening, a 0.03 V dead band beside asymmetric friction screened at
-        # 0.0035 V, +0.34 %, and was missed; refitted, 0.03004 V, +18 %
-        if g2[e2] > REFIT_REL and _inside(pairs[e2].values, e2):
-            st2 = _refit(models, datas, free, pairs[e2], (accepted[0], e2), train, val, opts, n_train)
-            g2[e2] = _gain(first.val, st2.val)
-            # Both effects physical after the refit, not only in the screening: on
-            # blind run 12's first cable (in a run whose last digits differed)
-            # the refit of strand friction with asymmetric friction took f_down
-            # to -1.26 N, and that pair was accepted.
-            if g2[e2] > SECOND_REL and _physical(st2.values, st2.effects):
-                findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
-                # Listed by how much of the validation loss each removed: the
-                # screening ranks effects one at a time, and the one chosen
-                # first can be the lesser of the two.
-                lost = stages[()].val["val_loss"] - first.val["val_loss"]
-                accepted = (
-                    (e2, accepted[0]) if first.val["val_loss"] - st2.val["val_loss"] > lost else (accepted[0], e2)
-                )
-                stages[accepted] = dataclasses.replace(st2, effects=accepted)
+        # The REFIT_TOP best pairs refitted past REFIT_REL as the first's
+        # leaders are, at any physical size, and judged on SECOND_REL after:
+        # with SECOND_REL on the held screening, a 0.03 V dead band beside
+        # asymmetric friction screened at 0.0035 V, +0.34 %, and was missed
+        # (refitted, 0.03004 V, +18 %); with the best pair alone refitted,
+        # strand friction beside 9.8 mN m of motor Coulomb friction (the pair's
+        # true model 28.5 % better than either alone; pair_benchmark.py)
+        # screened second and was missed; refitted, mu_s 0.1301 (true 0.1301).
+        tried = {}
+        for e in sorted(others, key=lambda e: -g2[e])[:REFIT_TOP]:
+            if g2[e] > REFIT_REL and _inside(pairs[e].values, e):
+                tried[e] = _refit(models, datas, free, pairs[e], (accepted[0], e), train, val, opts, n_train)
+                g2[e] = _gain(first.val, tried[e].val)
+        # Both effects physical after the refit, not only in the screening: on
+        # blind run 12's first cable (in a run whose last digits differed) the
+        # refit of strand friction with asymmetric friction took f_down to
+        # -1.26 N, and that pair was accepted.
+        good2 = [e for e, st in tried.items() if g2[e] > SECOND_REL and _physical(st.values, st.effects)]
+        if good2:
+            e2 = max(good2, key=lambda e: g2[e])
+            st2 = tried[e2]
+            findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
+            # Listed by how much of the validation loss each removed: the
+            # screening ranks effects one at a time, and the one chosen first
+            # can be the lesser of the two.
+            lost = stages[()].val["val_loss"] - first.val["val_loss"]
+            accepted = (e2, accepted[0]) if first.val["val_loss"] - st2.val["val_loss"] > lost else (accepted[0], e2)
+            stages[accepted] = dataclasses.replace(st2, effects=accepted)
         timing["second_effect_s"] = time.perf_counter() - t3
     final = stages[accepted]
 

@@ -21,7 +21,7 @@ from identification._filters import noise_std
 from identification._fit import initial_point
 from identification._report import _summary
 from identification._stage import _moved
-from identification._thresholds import ACCEPT_REL
+from identification._thresholds import ACCEPT_REL, REFIT_TOP
 from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -596,7 +596,8 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
 
     monkeypatch.setattr(D, "_refit", pushing)
     report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
-    assert len(pairs) == 1 and set(pairs[0]) == set(truth), pairs  # the true pair was refitted
+    # the true pair was refitted first (it screened best), and at most REFIT_TOP pairs
+    assert pairs and set(pairs[0]) == set(truth) and len(pairs) <= REFIT_TOP, pairs
     assert report["final"]["effects"] == [pairs[0][0]], report["summary"]
     assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]
 
