@@ -331,7 +331,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         scores=scores,
         left_patterns=left_patterns,
         h=log.dt / opts.substeps,
-        sigma=datas[0].sigma,
+        noise=sigma_noise,
     )
     timing["total_s"] = time.perf_counter() - t_start
     timing["waited_for_compile_ahead_s"] = ahead.waited_s

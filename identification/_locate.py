@@ -197,9 +197,14 @@ def intervals(
     return [s for s in merged if s[1] - s[0] >= min_s]
 
 
+def shown_in(channel: str) -> tuple[float, str]:
+    """The factor and unit a channel's values are shown in: the load position
+    in mm, the rest in their SI units."""
+    return (1e3, "mm") if channel == "x" else (1.0, UNITS[channel])
+
+
 def describe_pattern(p: Pattern) -> str:
-    unit = UNITS[p.channel]
-    k, unit = (1e3, "mm") if p.channel == "x" else (1.0, unit)
+    k, unit = shown_in(p.channel)
     verb = "higher" if p.mean > 0 else "lower"
     return (
         f"the measured {NAMES[p.channel]} is {abs(p.mean) * k:.3g} {unit} {verb} than the model predicts "

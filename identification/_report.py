@@ -19,7 +19,6 @@ from ._stage import (
 from ._thresholds import ACCEPT_REL
 from ._tsa import stiffness_warning
 from ._warnings import (
-    _COVERED,
     STILL_CHANNELS,
     coverage_warnings,
     poor_fit_warnings,
@@ -162,7 +161,7 @@ def _report(
     scores,
     left_patterns,
     h,
-    sigma,
+    noise,
 ) -> dict:
     t = log.t
     split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
@@ -204,7 +203,6 @@ def _report(
         }
         if final_corr:
             final_block["correction"] = "learned (see correction)"
-    noise = dict(zip(L.CHANNELS, sigma, strict=True))
     still = still_channels({c: getattr(log, c)[n_train:] for c in STILL_CHANNELS}, noise)
     report["warnings"] = still_warnings(still) + poor_fit_warnings(base.val["val_nrmse"], still)
     stiff = stiffness_warning(final.values, log.meta.rig, h)
@@ -269,7 +267,7 @@ def _unconfirmed(correction, reach: dict) -> list[str]:
             continue
         lo, hi = reach[var]
         if min(hi, span[1]) - max(lo, span[0]) < 0.1 * (span[1] - span[0]):
-            words, k, unit = _COVERED[var]
+            words, (k, unit) = L.NAMES[var], L.shown_in(var)
             described = correction_summary({**correction, "groups": {g: d}})[0]
             out.append(
                 f"The training span shows {described}; but the validation span does not go there (its {words} "

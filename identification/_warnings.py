@@ -12,7 +12,6 @@ from ._thresholds import POOR_NRMSE, STILL_RATIO
 
 # the load's channels: the twist and current move with any excitation
 STILL_CHANNELS = ("x", "f")
-_UNITS = {"x": (1e3, "mm"), "f": (1.0, "N")}
 
 
 def still_channels(validation: dict, noise: dict) -> dict:
@@ -35,7 +34,7 @@ def still_warnings(still: dict) -> list[str]:
         return []
     parts = []
     for c, (spread, s) in still.items():
-        k, unit = _UNITS[c]
+        k, unit = L.shown_in(c)
         parts.append(
             f"the {L.NAMES[c]}'s standard deviation there is {k * spread:.2g} {unit}, {spread / s:.1f} times its "
             f"noise ({k * s:.2g} {unit}), so noise alone makes its error {100 * s / spread:.0f} % of its spread"
@@ -69,7 +68,6 @@ def poor_fit_warnings(val_nrmse: dict, still: dict) -> list[str]:
 # fitted, and its validation loss says more about the range than the model.
 COVERAGE_SHARE = 0.05
 COVERAGE_MARGIN = 0.02
-_COVERED = {"x": ("load position", 1e3, "mm"), "theta": ("twist", 1.0, "rad")}
 
 
 def coverage_warnings(channels: dict, n_train: int) -> list[str]:
@@ -79,7 +77,7 @@ def coverage_warnings(channels: dict, n_train: int) -> list[str]:
     COVERAGE_SHARE of them."""
     out = []
     for c, a in channels.items():
-        words, k, unit = _COVERED[c]
+        words, (k, unit) = L.NAMES[c], L.shown_in(c)
         a = np.asarray(a, float)
         tr, va = a[:n_train], a[n_train:]
         lo, hi = float(tr.min()), float(tr.max())
