@@ -245,7 +245,25 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         for e in sorted(others, key=lambda e: -g2[e])[:REFIT_TOP]:
             if g2[e] > REFIT_REL and _inside(pairs[e].values, e):
                 tried[e] = _refit(models, datas, free, pairs[e], (accepted[0], e), train, val, opts, n_train)
-                g2[e] = _gain(first.val, tried[e].val)
+        # The first's other leader also from its own refit, the first's
+        # parameters added (the better start by training loss). The pairs'
+        # screening starts from the first's refit, and that refit can have bent
+        # the baseline to stand in for the second: beside strand friction
+        # (mu_s 0.13), a 39 mA current offset's refit raised the guide friction
+        # to 1.88 N (true 0.33, pair_benchmark.py); from there each pair
+        # screened 37-68 % better by moving the guide back, strand friction
+        # (at mu_s 0.016) fourth, so it was never refitted, and the learned
+        # correction took its place.
+        for e in leaders:
+            if e in accepted or not _inside(singles[(e,)].values, e):
+                continue
+            start = {**singles[(e,)].values, **{k: first.values[k] for k in _own(accepted)}}
+            pair = dataclasses.replace(pairs[e], values=start)
+            st = _refit(models, datas, free, pair, (accepted[0], e), train, val, opts, n_train)
+            if e not in tried or st.train_loss < tried[e].train_loss:
+                tried[e] = st
+        for e, st in tried.items():
+            g2[e] = _gain(first.val, st.val)
         # Both effects physical after the refit, not only in the screening: on
         # blind run 12's first cable (in a run whose last digits differed) the
         # refit of strand friction with asymmetric friction took f_down to

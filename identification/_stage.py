@@ -45,6 +45,9 @@ class Stage:
     # (logs, C) the noise levels whose inverse weighs the channels in the
     # objective `y` solves; None: the training problem's (the baseline's)
     sigma: np.ndarray | None = None
+    # a full refit's training loss (sum of squares per scored sample, under
+    # `sigma`): refits from different starts compare on it; None: not refitted
+    train_loss: float | None = None
 
 
 def _own(effects) -> set[str]:
@@ -173,7 +176,8 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
         columns=train.columns,
     )
     # fitted with the log's noise estimates as weights, not the baseline's
-    return dataclasses.replace(_stage(effects, train, val, mask, res.solution[0], res.solution[1]), sigma=res.sigma)
+    st = _stage(effects, train, val, mask, res.solution[0], res.solution[1])
+    return dataclasses.replace(st, sigma=res.sigma, train_loss=res.loss)
 
 
 def _gain(before: dict, after: dict) -> float:

@@ -575,6 +575,43 @@ def test_two_effects_are_named_by_forward_selection_a_small_second_too():
         assert final[k] == pytest.approx(v, rel=0.05), (k, final[k])
 
 
+def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_part(monkeypatch):
+    """pair_benchmark.py's miss (its case 10, entropy
+    146107431508383259283489336636900427148): strand friction beside a 39 mA
+    current offset, on a stiff-spring rig. The offset is named first, and its
+    refit raises the guide friction to stand in for the strands' (f_c 1.9 N,
+    true 0.33), so from there every pair screens better by moving the guide
+    back, and strand friction screened fourth: a sensor delay was named second.
+    Strand friction, the other leader, refitted from its own fit with the
+    offset added, is named with both sizes."""
+    rig = RigConfig(
+        load_mass_kg=0.43083195955357184, spring_k_n_per_m=2617.171590728637, spring_free_x_m=-0.0061372454430371195
+    )
+    values = {
+        "R": 9.246444710748147, "K_t": 0.11218572324260159, "K_b": 0.06308219342019436,
+        "J": 0.00042162215125170785, "b": 0.0001919358130317141, "r": 0.0008971044797223205,
+        "k_s": 62602.60526024564, "c_s": 8.191704216221385, "f_c": 0.3329583407169351,
+        "c_v": 1.6299883847385743, "mu_s": 0.1300689825248473, "i_off": 0.039220316457499974,
+    }  # fmt: skip
+    log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=54282830))
+    real, refits = D._refit, {}
+
+    def spy(models, datas, free, stage, effects, *args, **kw):
+        st = real(models, datas, free, stage, effects, *args, **kw)
+        refits.setdefault(effects, []).append(st)
+        return st
+
+    monkeypatch.setattr(D, "_refit", spy)
+    report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
+    # the case as described: the first's refit bent the guide friction
+    assert refits[("current_offset",)][0].values["f_c"] > 1.0
+    assert sorted(report["final"]["effects"]) == ["current_offset", "strand_friction"], report["summary"]
+    final = report["final"]["params"]
+    assert final["mu_s"] == pytest.approx(values["mu_s"], rel=0.01)
+    assert final["i_off"] == pytest.approx(values["i_off"], rel=0.01)
+    assert final["f_c"] == pytest.approx(values["f_c"], rel=0.05)
+
+
 def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(monkeypatch):
     """The screening's pair passed its gate, but its full refit is what would be
     accepted: there both effects must stay physical. On a log with guide
@@ -596,8 +633,9 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
 
     monkeypatch.setattr(D, "_refit", pushing)
     report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
-    # the true pair was refitted first (it screened best), and at most REFIT_TOP pairs
-    assert pairs and set(pairs[0]) == set(truth) and len(pairs) <= REFIT_TOP, pairs
+    # the true pair was refitted first (it screened best); at most REFIT_TOP
+    # pairs, and the first's other leader from its own fit
+    assert pairs and set(pairs[0]) == set(truth) and len(pairs) <= REFIT_TOP + 1, pairs
     assert report["final"]["effects"] == [pairs[0][0]], report["summary"]
     assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]
 
