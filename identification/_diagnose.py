@@ -259,7 +259,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
                 continue
             start = {**singles[(e,)].values, **{k: first.values[k] for k in _own(accepted)}}
             pair = dataclasses.replace(pairs[e], values=start)
-            st = _refit(models, datas, free, pair, (accepted[0], e), train, val, opts, n_train)
+            st = _refit(models, datas, free, pair, (accepted[0], e), train, val, opts, n_train, f" (from {e}'s own)")
             if e not in tried or st.train_loss < tried[e].train_loss:
                 tried[e] = st
         for e, st in tried.items():

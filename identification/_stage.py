@@ -154,7 +154,7 @@ def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
     return Stage(tuple(effects), (z, nu), vals, _validation(val, z, mask))
 
 
-def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train) -> Stage:
+def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train, tag="") -> Stage:
     """`stage` refitted in full afresh: from its values, with new window states
     (warm-up first). Warm-started from its solution instead, the fit got stuck
     where the screening's held window states had absorbed part of the effect:
@@ -162,7 +162,7 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
     friction at 7.2 mN m, where the fresh fit finds 0.807 V and 9.80 mN m; on
     the dead-band test log the warm fit ended at a training loss of 7.5e3
     against the fresh one's 0.75. Where warm did better (strand friction's
-    test log), it was by 0.03 %."""
+    test log), it was by 0.03 %. `tag` ends its progress label."""
     mask = _mask(train.free, effects)
     res = fit(
         models,
@@ -171,7 +171,7 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
         stage.values,
         dataclasses.replace(opts, reweight=False),
         [(0, n_train)],
-        label=f"refit {'+'.join(effects)}",
+        label=f"refit {'+'.join(effects)}{tag}",
         mask=mask,
         columns=train.columns,
     )
