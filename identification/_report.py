@@ -327,8 +327,8 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
         parts += _unconfirmed(correction, reach or {})
     if not accepted and not final_corr and not any(f.get("withdrawn") for f in findings):
         best = max(findings, key=lambda f: f["improvement"]) if findings else None
+        params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items()) if best else ""
         if best is not None and best["improvement"] > ACCEPT_REL and not best["physical"]:
-            params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items())
             parts.append(
                 f"No catalogue effect is accepted: the best candidate, {best['effect']} "
                 f"({100 * best['improvement']:+.1f} %), gains only at values outside its physical range "
@@ -337,11 +337,12 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
         elif best is not None and located:
             parts.append(
                 f"No catalogue effect improves the prediction by more than noise would "
-                f"(best: {best['effect']}, {100 * best['improvement']:+.1f} %)."
+                f"(best: {best['effect']} at {params}, {100 * best['improvement']:+.1f} %, under the "
+                f"{100 * ACCEPT_REL:g} % margin)."
             )
         elif best is not None:
             parts.append(
-                f"No missing physics found (best candidate {best['effect']}, "
+                f"No missing physics found (best candidate {best['effect']} at {params}, "
                 f"{100 * best['improvement']:+.1f} %, is within what noise gives)."
             )
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
@@ -350,7 +351,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
 
 
 def _located_words(m) -> str:
-    k, unit = (1e3, "mm") if m["channel"] == "x" else (1.0, L.UNITS[m["channel"]])
+    k, unit = L.shown_in(m["channel"])
     verb = "higher" if m["mean_residual"] > 0 else "lower"
     return (
         f"the measured {L.NAMES[m['channel']]} runs {abs(m['mean_residual']) * k:.2g} {unit} {verb} than the "

@@ -541,21 +541,29 @@ def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     values, not 'within what noise gives'; one under the margin is."""
     report = {"baseline": {"val_loss": 3.3e-4}, "final": {"val_loss": 3.3e-4}, "warnings": []}
 
-    def summary(improvement, physical):
-        finding = {
+    def finding(improvement, physical=False):
+        return {
             "effect": "strand_friction",
             "params": {"mu_s": -0.02},
             "improvement": improvement,
             "accepted": False,
             "physical": physical,
         }
-        return _summary(report, [], (), [finding], None, None)
+
+    def summary(improvement, physical):
+        return _summary(report, [], (), [finding(improvement, physical)], None, None)
 
     words = summary(0.021, False)
     assert "gains only at values outside its physical range" in words and "mu_s = -0.02" in words
     assert "within what noise gives" not in words
     assert "is within what noise gives" in summary(0.0002, True)
     assert "is within what noise gives" in summary(0.021 * ACCEPT_REL, False)
+    # under the margin, the size it was fitted at and the margin are said
+    assert "strand_friction at mu_s = -0.02, +0.0 %" in summary(0.0002, True)
+    where = [{"channel": "x", "mean_residual": -1.5e-5, "where": "the load rises (v > 0)"}]
+    located = _summary(report, where, (), [finding(0.004, True)], None, None)
+    assert located.startswith("Where it differs: the measured load position runs 0.015 mm lower")
+    assert "(best: strand_friction at mu_s = -0.02, +0.4 %, under the 0.5 % margin)" in located
 
 
 def test_two_effects_are_named_by_forward_selection_a_small_second_too():
