@@ -34,7 +34,8 @@ REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
 # understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
 # 0.8 % refitted; blind run 16: another screened at 0.2 %, under the bar then,
 # half of ACCEPT_REL, refitted 0.71 %), and on the 52 effect-free logs it
-# never passed 0.092 %. The second effect's best pair is refitted past it too.
+# never passed 0.092 %. The second effect's REFIT_TOP best pairs are refitted
+# past it too (and the pair with the first's other leader, whatever it screened).
 REFIT_REL = 0.0015
 CORRECTION_STEPS = 40  # Levenberg-Marquardt steps of the chosen correction's full refit
 REPORT_Z = 5.0
