@@ -62,6 +62,8 @@ def main(argv=None):
                 # mismatches the report lists (|z| > REPORT_Z): on these logs, false ones
                 "mismatches": len(rep["mismatch"]),
                 "accepted": rep["final"]["effects"],
+                # present where a pair was fitted: forward selection, or the two leaders together
+                "pair_stage_s": rep["timing_s"].get("second_effect_s"),
                 "wall_s": rep["timing_s"]["total_s"],
             }
         )

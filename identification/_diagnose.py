@@ -7,7 +7,9 @@ fit improve (report schema `tsa-diagnosis/1`, DESIGN.md section 5).
 3. Name: rank the catalogue by a score test, fit every effect at once (vmapped
    over effect masks, warm-started from the baseline), keep the one whose
    validation improvement beats a threshold calibrated on effect-free logs;
-   then a second one by forward selection.
+   then a second one by forward selection, with a floating step (the first
+   replaced beside the second); where none passes alone, the two leaders
+   together.
 4. Off-catalogue: if a structured residual remains, fit a learned correction
    inside the physics and describe it.
 5. Report, in numbers and in words.
@@ -221,8 +223,20 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     for e in sorted(effects, key=lambda e: -gains[e]):
         findings.append(_finding(e, singles[(e,)], gains[e], scores[e], (e,) == accepted, stages[()]))
     stages.update(singles)
+    if not accepted and len(leaders) == 2:
+        t3 = time.perf_counter()
+        pair = _leaders_together(models, datas, free, leaders, singles, stages[()], train, val, opts, n_train)
+        if pair is not None:
+            accepted = pair.effects
+            stages[accepted] = pair
+            for f in findings:
+                if f["effect"] == accepted[0]:
+                    f.update(accepted=True, together=True)
+            gain = _gain(singles[accepted[:1]].val, pair.val)
+            findings.append(_finding(accepted[1], pair, gain, scores[accepted[1]], True, singles[accepted[:1]], True))
+        timing["second_effect_s"] = time.perf_counter() - t3
     # forward selection of a second effect
-    if accepted:
+    if len(accepted) == 1:
         t3 = time.perf_counter()
         first = stages[accepted]
         others = [e for e in effects if e not in accepted]
@@ -272,6 +286,19 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         if good2:
             e2 = max(good2, key=lambda e: g2[e])
             st2 = tried[e2]
+            swap = _replace_first(
+                models, datas, free, accepted[0], e2, st2, leaders, singles, train, val, opts, n_train
+            )
+            if swap is not None:
+                c, st2 = swap
+                for f in findings:
+                    if f["effect"] == accepted[0]:
+                        f["accepted"] = False
+                        f["replaced_by"] = {"effect": c, "beside": e2, "improvement": _gain(tried[e2].val, st2.val)}
+                    elif f["effect"] == c:
+                        f.update(accepted=True, in_place_of=accepted[0], together=True)
+                accepted, first = (c,), singles[(c,)]
+                g2[e2] = _gain(first.val, st2.val)
             findings.append(_finding(e2, st2, g2[e2], scores[e2], True, first, second=True))
             # Listed by how much of the validation loss each removed: the
             # screening ranks effects one at a time, and the one chosen first
@@ -391,6 +418,66 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         if correction is not None:
             report["plots"].append(str(plot_correction(plots, correction)))
     return report
+
+
+def _replace_first(models, datas, free, a, b, pair: Stage, leaders, singles, train, val, opts, n_train):
+    """A floating step of the forward selection: the first effect `a` replaced
+    by another of its refitted leaders `c`, the second `b` kept. `c + b` is
+    refitted from `c`'s own refit with `b`'s parameters from `pair`, and taken
+    where both stay physical, it beats `pair` by ACCEPT_REL and `b` alone by
+    SECOND_REL. Returns `(c, its stage)` or None.
+
+    The first is chosen alone, and alone a stand-in can predict better than
+    the effect it stands in for: radius growth beside motor Coulomb friction
+    (pair_benchmark_run2.json, case 6) was named a stiffening first (its
+    refit's validation loss 0.000715, the baseline's 0.000765) and the
+    friction second; the radius growth's own refit, the friction missing,
+    had taken k_s to the integration limit (0.00145). Beside the friction,
+    from there, it ends at the noise (0.78 per scored sample, the
+    stiffening's pair 4.4e3) and predicts 2.1 % better, at the true sizes."""
+    best = None
+    for c in leaders:
+        if c in (a, b) or not _inside(singles[(c,)].values, c):
+            continue
+        start = dataclasses.replace(pair, values={**singles[(c,)].values, **{k: pair.values[k] for k in _own((b,))}})
+        st = _refit(models, datas, free, start, (c, b), train, val, opts, n_train, f" (in place of {a})")
+        better = _gain(pair.val, st.val) > ACCEPT_REL and _gain(singles[(b,)].val, st.val) > SECOND_REL
+        if (
+            better
+            and _physical(st.values, st.effects)
+            and (best is None or st.val["val_loss"] < best[1].val["val_loss"])
+        ):
+            best = (c, st)
+    return best
+
+
+def _leaders_together(models, datas, free, leaders, singles, base: Stage, train, val, opts, n_train):
+    """The two refitted leaders as a pair, where neither alone beat the
+    baseline by its margin: refitted from each one's own refit with the
+    other's parameters off, the start with the lower training loss kept; taken
+    where both stay physical, it beats the baseline by ACCEPT_REL + SECOND_REL
+    (the first's margin and the second's) and each alone by SECOND_REL.
+    Returns its stage (the better leader alone first) or None.
+
+    Greedy selection cannot see a pair whose effects only help together:
+    0.097 N of asymmetric guide friction beside 4.2 mN m of motor Coulomb
+    friction (pair_benchmark_run3.json, case 7) predicts 69 % better than
+    the baseline, each alone worse (the true models' validation losses
+    0.00447 and 0.00194, the baseline's 0.00192); the Coulomb friction's
+    own refit found 4.16 mN m, and nothing was named."""
+    a, b = sorted(leaders, key=lambda e: singles[(e,)].val["val_loss"])
+    best = None
+    for own, off in ((a, b), (b, a)):
+        start = dataclasses.replace(
+            singles[(own,)], values={**singles[(own,)].values, **dict.fromkeys(_own((off,)), 0.0)}
+        )
+        st = _refit(models, datas, free, start, (a, b), train, val, opts, n_train, f" (from {own}'s own)")
+        if best is None or st.train_loss < best.train_loss:
+            best = st
+    gains = (_gain(base.val, best.val), _gain(singles[(a,)].val, best.val))
+    if _physical(best.values, best.effects) and gains[0] > ACCEPT_REL + SECOND_REL and gains[1] > SECOND_REL:
+        return best
+    return None
 
 
 def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):

@@ -100,7 +100,10 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     ax.barh(names, gains, color=colors)
     ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:.0f} %")
     for y, f in enumerate(firsts):
-        ax.text(max(gains[y], 0) + 1, y, f"score z {f['score']:.1f}", va="center", fontsize=8)
+        note = "; accepted beside the second" if f.get("together") else ""
+        note += f", in place of {f['in_place_of']}" if f.get("in_place_of") else ""
+        note += f"; replaced by {f['replaced_by']['effect']}" if f.get("replaced_by") else ""
+        ax.text(max(gains[y], 0) + 1, y, f"score z {f['score']:.1f}{note}", va="center", fontsize=8)
     ax.set_xlabel("validation-loss improvement [%] (green: accepted)")
     ax.invert_yaxis()
     ax.legend(fontsize=8, loc="lower right")

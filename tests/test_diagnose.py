@@ -535,6 +535,38 @@ def test_a_narrow_sticky_stretch_stands_out_in_a_sixth_of_the_stroke_by_directio
     assert abs(top.z) > 1.25 * thirds
 
 
+def test_a_replaced_first_effect_is_said_and_the_pair_figure_stated_once():
+    """The summary of a pair whose first effect replaced another: the
+    replacement is said, the pair's cut is stated once (alone the replacing
+    effect predicted worse than the baseline), the sizes are the final
+    model's; with the second withdrawn, the first's own figure comes back."""
+    nrmse = lambda x: {"theta": 0.1, "i": 0.1, "x": x, "f": 0.1}  # noqa: E731
+    report = {
+        "baseline": {"val_loss": 1.0e-3, "val_nrmse": nrmse(0.05)},
+        "final": {"val_loss": 0.8e-3, "val_nrmse": nrmse(0.01), "params": {"rho": 1.41e-3, "tau_c": 1.78e-3}},
+        "warnings": [],
+    }
+
+    def finding(effect, params, loss, x, **kw):
+        return {"effect": effect, "params": params, "val_loss": loss, "val_nrmse": nrmse(x), "second": False, **kw}
+
+    findings = [
+        finding("nonlinear_stiffness", {"kappa": 4.1e3}, 0.9e-3, 0.03, improvement=0.1, accepted=False,
+                replaced_by={"effect": "radius_growth", "beside": "motor_coulomb", "improvement": 0.021}),
+        finding("radius_growth", {"rho": 1.49e-3}, 1.9e-3, 0.04, improvement=-0.9, accepted=True,
+                in_place_of="nonlinear_stiffness", together=True),
+        finding("motor_coulomb", {"tau_c": 1.78e-3}, 0.8e-3, 0.01, improvement=0.58, accepted=True, second=True),
+    ]  # fmt: skip
+    words = _summary(report, [], ("radius_growth", "motor_coulomb"), findings, None, None)
+    assert "String stiffening was accepted first, then replaced: beside motor Coulomb friction, radius growth " in words
+    assert "modelling it together with motor Coulomb friction cuts the validation error by 80 % on the load " in words
+    assert "position (20 % overall)" in words and words.count("cuts the validation error") == 1
+    assert "0.14 % per revolution" in words and "0.15 %" not in words  # the final model's rho
+    findings[2].update(accepted=False, withdrawn="dropping it changes the validation loss by +0.1 %")
+    words = _summary(report, [], ("radius_growth",), findings, None, None)
+    assert "modelling it cuts the validation error by 20 % on the load position (-90 % overall)" in words
+
+
 def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     """The summary when nothing is accepted: a best candidate that beats the
     margin only at values outside its bounds is said to be so, with its
@@ -583,6 +615,20 @@ def test_two_effects_are_named_by_forward_selection_a_small_second_too():
         assert final[k] == pytest.approx(v, rel=0.05), (k, final[k])
 
 
+def _diagnosed_spying_refits(monkeypatch, log):
+    """The report of `log` (no learned correction), and every full refit
+    made on the way, by its effects."""
+    real, refits = D._refit, {}
+
+    def spy(models, datas, free, stage, effects, *args, **kw):
+        st = real(models, datas, free, stage, effects, *args, **kw)
+        refits.setdefault(effects, []).append(st)
+        return st
+
+    monkeypatch.setattr(D, "_refit", spy)
+    return diagnose_log(log, "pair.csv", progress=False, allow_correction=False), refits
+
+
 def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_part(monkeypatch):
     """pair_benchmark.py's miss (its case 10, entropy
     146107431508383259283489336636900427148): strand friction beside a 39 mA
@@ -602,15 +648,7 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
         "c_v": 1.6299883847385743, "mu_s": 0.1300689825248473, "i_off": 0.039220316457499974,
     }  # fmt: skip
     log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=54282830))
-    real, refits = D._refit, {}
-
-    def spy(models, datas, free, stage, effects, *args, **kw):
-        st = real(models, datas, free, stage, effects, *args, **kw)
-        refits.setdefault(effects, []).append(st)
-        return st
-
-    monkeypatch.setattr(D, "_refit", spy)
-    report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
+    report, refits = _diagnosed_spying_refits(monkeypatch, log)
     # the case as described: the first's refit bent the guide friction
     assert refits[("current_offset",)][0].values["f_c"] > 1.0
     assert sorted(report["final"]["effects"]) == ["current_offset", "strand_friction"], report["summary"]
@@ -618,6 +656,76 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     assert final["mu_s"] == pytest.approx(values["mu_s"], rel=0.01)
     assert final["i_off"] == pytest.approx(values["i_off"], rel=0.01)
     assert final["f_c"] == pytest.approx(values["f_c"], rel=0.05)
+
+
+def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(monkeypatch):
+    """pair_benchmark_run2.json's miss (case 6, entropy
+    210605182290333106598062749693210951588): radius growth beside motor
+    Coulomb friction. Alone, the stiffening predicts better than the radius
+    growth (whose refit, the friction missing, takes k_s to the integration
+    limit), so it is named first and the friction second. Radius growth
+    refitted beside the friction, from its own fit, predicts better still: it
+    replaces the stiffening, at both true sizes, and the summary says so."""
+    rig = RigConfig(
+        load_mass_kg=1.2331924458247372, spring_k_n_per_m=1718.096439977877, spring_free_x_m=-0.00976077283253672
+    )
+    values = {
+        "R": 8.625531849235879, "K_t": 0.11503057303761843, "K_b": 0.06906527773096034,
+        "J": 0.0003800644475679148, "b": 0.00025869824384568135, "r": 0.0008423778490727746,
+        "k_s": 48173.154729916154, "c_s": 3.877632272040888, "f_c": 0.21557051522109022,
+        "c_v": 6.577776349112973, "rho": 0.0014142135623730942, "tau_c": 0.00179015433635532,
+    }  # fmt: skip
+    log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=931780573))
+    report, refits = _diagnosed_spying_refits(monkeypatch, log)
+    # the case as described: the stiffening's pair with the friction was refitted
+    stiff = next(f for f in report["findings"] if f["effect"] == "nonlinear_stiffness")
+    rg = next(f for f in report["findings"] if f["effect"] == "radius_growth" and not f["second"])
+    assert stiff["val_loss"] < rg["val_loss"] and ("nonlinear_stiffness", "motor_coulomb") in refits
+    assert sorted(report["final"]["effects"]) == ["motor_coulomb", "radius_growth"], report["summary"]
+    final = report["final"]["params"]
+    assert final["rho"] == pytest.approx(values["rho"], rel=0.015)
+    assert final["tau_c"] == pytest.approx(values["tau_c"], rel=0.015)
+    assert stiff["replaced_by"]["effect"] == "radius_growth" and rg["in_place_of"] == "nonlinear_stiffness"
+    assert refits[("radius_growth", "motor_coulomb")][0].val["val_loss"] == pytest.approx(report["final"]["val_loss"])
+    assert (
+        "String stiffening was accepted first, then replaced: beside motor Coulomb friction, radius growth "
+        "predicts the validation span" in report["summary"]
+    )
+    # the sizes said are the final model's (the radius growth's own refit found 1.49e-3)
+    assert "rho 0.00141 /rev" in report["summary"] and "together with motor Coulomb friction" in report["summary"]
+
+
+def test_two_effects_that_only_help_together_are_named_together(monkeypatch):
+    """pair_benchmark_run3.json's miss (case 7, entropy
+    267198884138122115426791495954479404097): 0.097 N of asymmetric guide
+    friction beside 4.2 mN m of motor Coulomb friction on a soft-spring rig.
+    Each alone predicts worse than the baseline (its true model too), so
+    forward selection had no first effect, and nothing was named; the two
+    refitted leaders fitted together are named, at their true sizes."""
+    rig = RigConfig(
+        load_mass_kg=1.0343852412741583, spring_k_n_per_m=223.3274480088461, spring_free_x_m=-0.015105053206301521
+    )
+    values = {
+        "R": 10.095893959380364, "K_t": 0.11762831538354146, "K_b": 0.06414714800268845,
+        "J": 0.0003764271209209187, "b": 0.00016469412964504275, "r": 0.0006979112305188261,
+        "k_s": 41663.053156955364, "c_s": 2.245384116441735, "f_c": 0.40781969788188255,
+        "c_v": 1.177200632196385, "f_asym": 0.09696137237434288, "tau_c": 0.004189582902259527,
+    }  # fmt: skip
+    log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=411349478))
+    report, refits = _diagnosed_spying_refits(monkeypatch, log)
+    base = report["baseline"]["val_loss"]
+    # the case as described: both refitted alone, neither past the margin
+    for e in ("asymmetric_friction", "motor_coulomb"):
+        assert refits[(e,)][0].val["val_loss"] > (1 - ACCEPT_REL) * base, e
+    assert sorted(report["final"]["effects"]) == ["asymmetric_friction", "motor_coulomb"], report["summary"]
+    final = report["final"]["params"]
+    assert final["tau_c"] == pytest.approx(values["tau_c"], rel=0.01)
+    assert final["f_up"] == pytest.approx(values["f_c"] + values["f_asym"], rel=0.01)
+    assert final["f_down"] == pytest.approx(values["f_c"] - values["f_asym"], rel=0.01)
+    assert report["final"]["val_loss"] < 0.5 * base
+    first = next(f for f in report["findings"] if f["accepted"] and not f["second"])
+    assert first["together"] and first["improvement"] < ACCEPT_REL
+    assert "Alone, neither improves the prediction by the margin; together they do." in report["summary"]
 
 
 def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(monkeypatch):
