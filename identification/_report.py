@@ -235,6 +235,10 @@ def _asymmetric_words(p: dict) -> str:
     )
 
 
+def _capital(words: str) -> str:
+    return words[0].upper() + words[1:]
+
+
 _NAMED = {
     "asymmetric_friction": "asymmetric guide friction",
     "strand_friction": "strand friction",
@@ -301,39 +305,36 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
         )
     # a first accepted only beside the second (it replaced another, or neither
     # passed alone), both still accepted (a correction can withdraw one)
-    second = next((f["effect"] for f in findings if f["accepted"] and f["second"]), None)
+    second = next((f for f in findings if f["accepted"] and f["second"]), None)
     together = next((f for f in findings if f.get("together") and f["accepted"]), None) if second else None
-    joint = together is not None
     for f in findings:
         if f["accepted"]:
             cut, how = _cut(base if not f["second"] else None, f, report), "modelling it"
-            if joint:
-                # alone the replacing effect can predict worse than the
-                # baseline: the pair's figure is stated once, with it
-                both = {"val_nrmse": fin["val_nrmse"], "improvement": 1 - fin["val_loss"] / base["val_loss"]}
+            if together is not None:
+                # alone the first can predict worse than the baseline: the
+                # pair's own figure (the second's finding) is stated once, with it
+                both = {"val_nrmse": second["val_nrmse"], "improvement": 1 - second["val_loss"] / base["val_loss"]}
                 cut = None if f["second"] else _cut(None, both, report)
-                how = f"modelling it together with {_NAMED[second]}"
+                how = f"modelling it together with {_NAMED[second['effect']]}"
             # in the final model's values: the first of two was also refitted beside the second
             p = {k: fin["params"].get(k, v) for k, v in f["params"].items()}
             words = _WORDS[f["effect"]](p)
             se = f.get("params_stderr") or {}
             pm = ", ".join(f"{k} {_fmt(k, p[k])} +- {_fmt(k, v)}" for k, v in se.items() if v is not None)
-            said = f"{words[0].upper()}{words[1:]}{f' ({pm}, one standard error)' if pm else ''}"
+            said = f"{_capital(words)}{f' ({pm}, one standard error)' if pm else ''}"
             parts.append(f"{said}; {how} cuts the validation error by {cut}." if cut else f"{said}.")
-    if joint and not together.get("in_place_of"):
+    if together is not None and not together.get("in_place_of"):
         parts.append("Alone, neither improves the prediction by the margin; together they do.")
     for f in findings:
         if f.get("replaced_by"):
             r = f["replaced_by"]
             parts.append(
-                f"{_NAMED[f['effect']][0].upper()}{_NAMED[f['effect']][1:]} was accepted first, then replaced: beside "
+                f"{_capital(_NAMED[f['effect']])} was accepted first, then replaced: beside "
                 f"{_NAMED[r['beside']]}, {_NAMED[r['effect']]} predicts the validation span "
                 f"{100 * r['improvement']:.1f} % better."
             )
         if f.get("withdrawn"):
-            parts.append(
-                f"{f['effect'].replace('_', ' ').capitalize()} was accepted first and then withdrawn: {f['withdrawn']}."
-            )
+            parts.append(f"{_capital(_NAMED[f['effect']])} was accepted first and then withdrawn: {f['withdrawn']}.")
     if final_corr:
         words, _ = correction_summary(correction)
         parts.append(
