@@ -91,27 +91,42 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    # candidates
+    # candidates, each alone against the baseline; one losing more than 20 %
+    # is drawn at -20 % (a first named only beside the second can lose 90 %
+    # alone), its value written
+    floor = -20.0
     firsts = [f for f in findings if not f.get("second")]
-    names = [f["effect"] for f in firsts]
-    gains = [100 * max(f["improvement"], -5.0 if np.isfinite(f["improvement"]) else -5.0) for f in firsts]
-    fig, ax = plt.subplots(figsize=(9, 4))
+    second = next((f["effect"] for f in findings if f.get("second") and f["accepted"]), None)
+    raw = [100 * f["improvement"] if np.isfinite(f["improvement"]) else -np.inf for f in firsts]
+    gains = [max(g, floor) for g in raw]
+    fig, ax = plt.subplots(figsize=(9, 4.5))
     colors = ["C2" if f["accepted"] else "0.6" for f in firsts]
-    ax.barh(names, gains, color=colors)
-    ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:.0f} %")
+    ax.barh(range(len(firsts)), gains, color=colors)
+    ax.set_yticks(range(len(firsts)), [_candidate_label(f, second) for f in firsts], fontsize=8)
+    ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:g} %")
     for y, f in enumerate(firsts):
-        note = "; accepted beside the second" if f.get("together") else ""
-        note += f", in place of {f['in_place_of']}" if f.get("in_place_of") else ""
-        note += f"; replaced by {f['replaced_by']['effect']}" if f.get("replaced_by") else ""
-        ax.text(max(gains[y], 0) + 1, y, f"score z {f['score']:.1f}{note}", va="center", fontsize=8)
+        alone = f", alone {raw[y]:+.0f} %" if raw[y] < floor else ""
+        ax.text(max(gains[y], 0) + 0.5, y, f"score z {f['score']:.1f}{alone}", va="center", fontsize=8)
+    # room for the text right of the longest bar
+    ax.set_xlim(right=1.3 * max(*gains, 100 * threshold) + 8.0)
     ax.set_xlabel("validation-loss improvement [%] (green: accepted)")
     ax.invert_yaxis()
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     paths.append(directory / "candidates.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
+
+
+def _candidate_label(f, second) -> str:
+    """The candidate's name, and what the forward selection did with it."""
+    if f.get("replaced_by"):
+        return f"{f['effect']}\n(replaced by {f['replaced_by']['effect']})"
+    if f.get("together") and f["accepted"]:
+        instead = f", in place of {f['in_place_of']}" if f.get("in_place_of") else ""
+        return f"{f['effect']}\n(named beside {second}{instead})"
+    return f["effect"]
 
 
 def plot_correction(directory, correction) -> Path:

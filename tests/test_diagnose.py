@@ -567,6 +567,20 @@ def test_a_replaced_first_effect_is_said_and_the_pair_figure_stated_once():
     assert "modelling it cuts the validation error by 20 % on the load position (-90 % overall)" in words
 
 
+def test_the_candidates_plot_labels_what_forward_selection_did():
+    from identification._plots_diagnose import _candidate_label
+
+    replaced = {"effect": "nonlinear_stiffness", "accepted": False, "replaced_by": {"effect": "radius_growth"}}
+    swapped = {"effect": "radius_growth", "accepted": True, "together": True, "in_place_of": "nonlinear_stiffness"}
+    joint = {"effect": "motor_coulomb", "accepted": True, "together": True}
+    assert _candidate_label(replaced, "motor_coulomb") == "nonlinear_stiffness\n(replaced by radius_growth)"
+    assert _candidate_label(swapped, "motor_coulomb") == (
+        "radius_growth\n(named beside motor_coulomb, in place of nonlinear_stiffness)"
+    )
+    assert _candidate_label(joint, "asymmetric_friction") == "motor_coulomb\n(named beside asymmetric_friction)"
+    assert _candidate_label({"effect": "deadzone", "accepted": True}, None) == "deadzone"
+
+
 def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     """The summary when nothing is accepted: a best candidate that beats the
     margin only at values outside its bounds is said to be so, with its
