@@ -214,7 +214,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     ranked = sorted(effects, key=lambda e: -gains[e])
     leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > REFIT_REL and _inside(singles[(e,)].values, e)]
     for e in leaders:
-        singles[(e,)] = _refit(models, datas, free, singles[(e,)], (e,), train, val, opts, n_train)
+        singles[(e,)] = _refit(models, datas, free, singles[(e,)].values, (e,), train, val, opts, n_train)
         gains[e] = _gain(stages[()].val, singles[(e,)].val)
     good = [e for e in leaders if gains[e] > ACCEPT_REL and _moved(singles[(e,)].values, e)]
     timing["refit_leaders_s"] = time.perf_counter() - t_refit
@@ -258,7 +258,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         tried = {}
         for e in sorted(others, key=lambda e: -g2[e])[:REFIT_TOP]:
             if g2[e] > REFIT_REL and _inside(pairs[e].values, e):
-                tried[e] = _refit(models, datas, free, pairs[e], (accepted[0], e), train, val, opts, n_train)
+                tried[e] = _refit(models, datas, free, pairs[e].values, (accepted[0], e), train, val, opts, n_train)
         # The first's other leader also from its own refit, the first's
         # parameters added (the better start by training loss). The pairs'
         # screening starts from the first's refit, and that refit can have bent
@@ -272,8 +272,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             if e in accepted or not _inside(singles[(e,)].values, e):
                 continue
             start = {**singles[(e,)].values, **{k: first.values[k] for k in _own(accepted)}}
-            pair = dataclasses.replace(pairs[e], values=start)
-            st = _refit(models, datas, free, pair, (accepted[0], e), train, val, opts, n_train, f" (from {e}'s own)")
+            st = _refit(models, datas, free, start, (accepted[0], e), train, val, opts, n_train, f" (from {e}'s own)")
             if e not in tried or st.train_loss < tried[e].train_loss:
                 tried[e] = st
         for e, st in tried.items():
@@ -439,7 +438,7 @@ def _replace_first(models, datas, free, a, b, pair: Stage, leaders, singles, tra
     for c in leaders:
         if c in (a, b) or not _inside(singles[(c,)].values, c):
             continue
-        start = dataclasses.replace(pair, values={**singles[(c,)].values, **{k: pair.values[k] for k in _own((b,))}})
+        start = {**singles[(c,)].values, **{k: pair.values[k] for k in _own((b,))}}
         st = _refit(models, datas, free, start, (c, b), train, val, opts, n_train, f" (in place of {a})")
         better = _gain(pair.val, st.val) > ACCEPT_REL and _gain(singles[(b,)].val, st.val) > SECOND_REL
         if (
@@ -468,9 +467,7 @@ def _leaders_together(models, datas, free, leaders, singles, base: Stage, train,
     a, b = sorted(leaders, key=lambda e: singles[(e,)].val["val_loss"])
     best = None
     for own, off in ((a, b), (b, a)):
-        start = dataclasses.replace(
-            singles[(own,)], values={**singles[(own,)].values, **dict.fromkeys(_own((off,)), 0.0)}
-        )
+        start = {**singles[(own,)].values, **dict.fromkeys(_own((off,)), 0.0)}
         st = _refit(models, datas, free, start, (a, b), train, val, opts, n_train, f" (from {own}'s own)")
         if best is None or st.train_loss < best.train_loss:
             best = st

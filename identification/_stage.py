@@ -154,8 +154,9 @@ def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:
     return Stage(tuple(effects), (z, nu), vals, _validation(val, z, mask))
 
 
-def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Problem, opts, n_train, tag="") -> Stage:
-    """`stage` refitted in full afresh: from its values, with new window states
+def _refit(models, datas, free, values: dict, effects, train: Problem, val: Problem, opts, n_train, tag="") -> Stage:
+    """The model with `effects` fitted in full afresh from `values` (a stage's,
+    or a start put together from several), with new window states
     (warm-up first). Warm-started from its solution instead, the fit got stuck
     where the screening's held window states had absorbed part of the effect:
     in blind run 9 a 0.81 V dead band came out at 0.25 V and 9.8 mN m of motor
@@ -168,7 +169,7 @@ def _refit(models, datas, free, stage: Stage, effects, train: Problem, val: Prob
         models,
         datas,
         free,
-        stage.values,
+        values,
         dataclasses.replace(opts, reweight=False),
         [(0, n_train)],
         label=f"refit {'+'.join(effects)}{tag}",

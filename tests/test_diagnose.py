@@ -103,9 +103,9 @@ def test_a_small_dead_band_whose_screening_stays_negligible_is_refitted_and_name
     this way, true model 7.9 % better)."""
     refits, real = [], D._refit
 
-    def spy(models, datas, free, stage, effects, *args):
-        refits.append((effects, dict(stage.values)))
-        return real(models, datas, free, stage, effects, *args)
+    def spy(models, datas, free, start, effects, *args):
+        refits.append((effects, dict(start)))
+        return real(models, datas, free, start, effects, *args)
 
     monkeypatch.setattr(D, "_refit", spy)
     log, _ = generate(
@@ -629,13 +629,15 @@ def test_two_effects_are_named_by_forward_selection_a_small_second_too():
         assert final[k] == pytest.approx(v, rel=0.05), (k, final[k])
 
 
-def _diagnosed_spying_refits(monkeypatch, log):
-    """The report of `log` (no learned correction), and every full refit
-    made on the way, by its effects."""
+def _diagnosed_spying_refits(monkeypatch, rig: dict, values: dict, seed: int):
+    """The report (no learned correction) of a 60 s pair-benchmark log, rebuilt
+    from its rig (`RigConfig` fields), true values and seed, and every full
+    refit made on the way, by its effects."""
+    log, _ = generate(SynthConfig(rig=RigConfig(**rig), values=values, duration_s=60.0, seed=seed))
     real, refits = D._refit, {}
 
-    def spy(models, datas, free, stage, effects, *args, **kw):
-        st = real(models, datas, free, stage, effects, *args, **kw)
+    def spy(models, datas, free, start, effects, *args, **kw):
+        st = real(models, datas, free, start, effects, *args, **kw)
         refits.setdefault(effects, []).append(st)
         return st
 
@@ -652,7 +654,7 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     back, and strand friction screened fourth: a sensor delay was named second.
     Strand friction, the other leader, refitted from its own fit with the
     offset added, is named with both sizes."""
-    rig = RigConfig(
+    rig = dict(
         load_mass_kg=0.43083195955357184, spring_k_n_per_m=2617.171590728637, spring_free_x_m=-0.0061372454430371195
     )
     values = {
@@ -661,8 +663,7 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
         "k_s": 62602.60526024564, "c_s": 8.191704216221385, "f_c": 0.3329583407169351,
         "c_v": 1.6299883847385743, "mu_s": 0.1300689825248473, "i_off": 0.039220316457499974,
     }  # fmt: skip
-    log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=54282830))
-    report, refits = _diagnosed_spying_refits(monkeypatch, log)
+    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=54282830)
     # the case as described: the first's refit bent the guide friction
     assert refits[("current_offset",)][0].values["f_c"] > 1.0
     assert sorted(report["final"]["effects"]) == ["current_offset", "strand_friction"], report["summary"]
@@ -680,7 +681,7 @@ def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(
     limit), so it is named first and the friction second. Radius growth
     refitted beside the friction, from its own fit, predicts better still: it
     replaces the stiffening, at both true sizes, and the summary says so."""
-    rig = RigConfig(
+    rig = dict(
         load_mass_kg=1.2331924458247372, spring_k_n_per_m=1718.096439977877, spring_free_x_m=-0.00976077283253672
     )
     values = {
@@ -689,8 +690,7 @@ def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(
         "k_s": 48173.154729916154, "c_s": 3.877632272040888, "f_c": 0.21557051522109022,
         "c_v": 6.577776349112973, "rho": 0.0014142135623730942, "tau_c": 0.00179015433635532,
     }  # fmt: skip
-    log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=931780573))
-    report, refits = _diagnosed_spying_refits(monkeypatch, log)
+    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=931780573)
     # the case as described: the stiffening's pair with the friction was refitted
     stiff = next(f for f in report["findings"] if f["effect"] == "nonlinear_stiffness")
     rg = next(f for f in report["findings"] if f["effect"] == "radius_growth" and not f["second"])
@@ -716,7 +716,7 @@ def test_two_effects_that_only_help_together_are_named_together(monkeypatch):
     Each alone predicts worse than the baseline (its true model too), so
     forward selection had no first effect, and nothing was named; the two
     refitted leaders fitted together are named, at their true sizes."""
-    rig = RigConfig(
+    rig = dict(
         load_mass_kg=1.0343852412741583, spring_k_n_per_m=223.3274480088461, spring_free_x_m=-0.015105053206301521
     )
     values = {
@@ -725,8 +725,7 @@ def test_two_effects_that_only_help_together_are_named_together(monkeypatch):
         "k_s": 41663.053156955364, "c_s": 2.245384116441735, "f_c": 0.40781969788188255,
         "c_v": 1.177200632196385, "f_asym": 0.09696137237434288, "tau_c": 0.004189582902259527,
     }  # fmt: skip
-    log, _ = generate(SynthConfig(rig=rig, values=values, duration_s=60.0, seed=411349478))
-    report, refits = _diagnosed_spying_refits(monkeypatch, log)
+    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=411349478)
     base = report["baseline"]["val_loss"]
     # the case as described: both refitted alone, neither past the margin
     for e in ("asymmetric_friction", "motor_coulomb"):
@@ -754,8 +753,8 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=11, values=effects_from_public(truth)))
     real, pairs = D._refit, []
 
-    def pushing(models, datas, free, stage, effects, *args, **kw):
-        st = real(models, datas, free, stage, effects, *args, **kw)
+    def pushing(models, datas, free, start, effects, *args, **kw):
+        st = real(models, datas, free, start, effects, *args, **kw)
         if len(effects) == 2:
             pairs.append(effects)
             st = dataclasses.replace(st, values={**st.values, "f_asym": st.values["f_c"] + 0.3})
