@@ -98,6 +98,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "timing_s": rep["timing_s"],
         "summary": rep["summary"],
         "warnings": rep["warnings"],
+        "baseline_second_path": rep["statistics"]["baseline_second_path"],
     }
     if "correction" in rep:
         c = rep["correction"]
@@ -337,6 +338,11 @@ def summarise(cases, ss, args, wall, complete):
         "confusion": confusion,
         "per_effect": per_effect,
         "false_acceptance_controls": float(np.mean([_accepted_any(c) for c in controls])) if controls else None,
+        # logs whose baseline was fitted again (its training span off from the data's states), and kept
+        "baseline_second_path": sum(c.get("baseline_second_path") is not None for c in cases),
+        "baseline_second_path_kept": sum(
+            (c.get("baseline_second_path") or {}).get("kept") == "second path" for c in cases
+        ),
         "median_val_loss_reduction_with_effect": _median(with_effect, "reduction"),
         "median_val_loss_reduction_moderate": _median(
             [c for c in with_effect if c["truth"]["fraction"] >= 1 / 3], "reduction"

@@ -64,6 +64,8 @@ def main(argv=None):
                 "accepted": rep["final"]["effects"],
                 # present where a pair was fitted: forward selection, or the two leaders together
                 "pair_stage_s": rep["timing_s"].get("second_effect_s"),
+                # what the baseline's check did (None: its training span predicted within HIDDEN_NRMSE)
+                "baseline_second_path": rep["statistics"]["baseline_second_path"],
                 "wall_s": rep["timing_s"]["total_s"],
             }
         )

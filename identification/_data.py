@@ -30,7 +30,7 @@ class LogData:
         y = np.asarray(y, float)
         quanta = np.zeros(y.shape[1]) if quanta is None else np.asarray(quanta, float)
         if sigma is None:
-            sigma = np.array([noise_std(y[:, c], quanta[c]) for c in range(y.shape[1])])
+            sigma = np.array([noise_std(y[:, c], quanta[c], u=u) for c in range(y.shape[1])])
         names = tuple(names or (f"y{c}" for c in range(y.shape[1])))
         return cls(
             np.asarray(t, float),

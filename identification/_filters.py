@@ -47,13 +47,34 @@ def savgol(y: np.ndarray, window: int, order: int, deriv: int = 0, dt: float = 1
     return out
 
 
-def noise_std(y: np.ndarray, quantum: float = 0.0, window: int = 11, order: int = 3) -> float:
+_LAGS = (-1, 0, 1, 2)  # input lags [samples]; the held input acts on the next sample
+
+
+def noise_std(
+    y: np.ndarray, quantum: float = 0.0, window: int = 11, order: int = 3, u: np.ndarray | None = None
+) -> float:
     """Standard deviation of the white part of a channel: the residual of a
     Savitzky-Golay smoothing, corrected for the filter (var(y - Sy) = s^2 (1 - c0)
-    for white noise of variance s^2), floored at the quantisation noise q/sqrt(12)."""
+    for white noise of variance s^2), floored at the quantisation noise q/sqrt(12).
+
+    With the input `u` given, the part of that residual explained by the input's
+    own (y - Sy) at lags -1..2 is taken out first: a channel that follows the
+    input within a sample (the current, i ~ u / R with L / R << dt) would
+    otherwise count a voltage dither or a step as noise (twice the true level
+    on the synthetic rig)."""
     y = np.asarray(y, float)
     c0 = np.linalg.pinv(_design(window, order))[0, window // 2]
-    resid = y - savgol(y, window, order)
     half = window // 2
-    s2 = float(np.mean(resid[half:-half] ** 2)) / (1.0 - c0)
+    resid = (y - savgol(y, window, order))[half:-half]
+    dof = resid.size
+    if u is not None:
+        ru = np.asarray(u, float)
+        ru = (ru - savgol(ru, window, order))[half:-half]
+        m = resid.size
+        # sample k against the input's residual at k - lag
+        X = np.column_stack([ru[2 - lag : m - 1 - lag] for lag in _LAGS])
+        resid = resid[2 : m - 1]
+        coef, _, rank, _ = np.linalg.lstsq(X, resid, rcond=None)
+        resid, dof = resid - X @ coef, resid.size - rank
+    s2 = float(np.sum(resid**2)) / dof / (1.0 - c0)
     return max(math.sqrt(s2), quantum / math.sqrt(12.0))

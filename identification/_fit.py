@@ -49,6 +49,9 @@ class FitOptions:
     atol: float = 1e-4
     equation_error_start: bool = True
     reweight: bool = True
+    # hold `FitModel.hold_first` through the first pass too, freeing them only
+    # under the reweighted noise levels (a second path into the optimum)
+    hold_until_reweighted: bool = False
     progress: bool = True
 
 
@@ -510,7 +513,8 @@ def fit(
         progress.close(f"{progress.label}: loss {float(ssq) / win.scored:.4g} after {steps} steps")
     for k in range(passes):
         progress = Progress(label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress)
-        y, ssq, steps, ok = _minimise(problem, y, options, progress)
+        held = options.hold_until_reweighted and k + 1 < passes and any(n in free for n in hold)
+        y, ssq, steps, ok = _minimise(warm if held else problem, y, options, progress)
         total_steps += steps
         loss = float(ssq) / win.scored
         progress.close(f"{progress.label}: loss {loss:.4g} after {steps} steps ({time.perf_counter() - t0:.1f} s)")

@@ -65,7 +65,19 @@ def _validation(problem_val: Problem, z, mask) -> dict:
     """nrmse per channel (RMS error / std of the measured channel over the span),
     their mean square (val_loss) and the noise-normalised sum of squares."""
     p = eqx.tree_at(lambda q: q.mask, problem_val, jnp.asarray(mask))
-    out = np.asarray(predict(p, z))
+    return _scores(p, np.asarray(predict(p, z)))
+
+
+def _from_states(problem: Problem, z, mask) -> dict:
+    """`_validation`'s figures for a problem with window nuisances (the
+    training span), predicted from the data's states alone: its nuisances
+    zero, through the `simulate_windows` compiled for it."""
+    p = eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask))
+    nu = jnp.zeros((p.u.shape[0], len(p.nuis_idx)), z.dtype)
+    return _scores(p, np.asarray(simulate_windows(p, z, nu)[0]))
+
+
+def _scores(p: Problem, out: np.ndarray) -> dict:
     y, w = np.asarray(p.y), np.asarray(p.weight)
     scored = w > 0
     nrmse, ssr = {}, 0.0

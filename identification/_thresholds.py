@@ -43,6 +43,12 @@ REPORT_Z = 5.0
 # itself is suspect (seen once in a blind run: a stuck-load optimum, k_s and f_c
 # an order of magnitude off, that fit the training span to the noise).
 POOR_NRMSE = 0.5
+# The same check on the training span, predicted from the data's states alone
+# (the fit's window corrections off), before any effect is tried: above it the
+# baseline is fitted again along a second path (`_unhidden_baseline`). The
+# stuck-load optimum of the motor-Coulomb test case: 0.42 on the force, the
+# true optimum's channels 0.016-0.048.
+HIDDEN_NRMSE = 0.2
 # A load channel whose standard deviation over the validation span is under
 # STILL_RATIO times its noise: a perfect model's nrmse there is over 1/STILL_RATIO
 # and the validation loss mostly that noise (a warning; the decisions stay the

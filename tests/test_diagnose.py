@@ -15,13 +15,14 @@ import identification._diagnose as D
 import identification._stage as S
 import identification._withdraw as W
 import tsa_jax as T
+from identification import _data
 from identification._candidates import score_problem
 from identification._diagnose import diagnose_log, validation_loss
 from identification._filters import noise_std
 from identification._fit import initial_point
 from identification._report import _summary
 from identification._stage import _moved
-from identification._thresholds import ACCEPT_REL, REFIT_TOP
+from identification._thresholds import ACCEPT_REL, HIDDEN_NRMSE, REFIT_TOP
 from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -94,6 +95,23 @@ def test_each_catalogue_effect_is_named(effect):
     assert report["final"]["val_loss"] < report["baseline"]["val_loss"]
     if effect != "nonlinear_stiffness":  # there no single region stands out of the noise
         assert report["mismatch"], "the mismatch is located"
+
+
+def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again():
+    """The motor-Coulomb case: its first baseline holds the load in place with
+    5 N of guide friction (true 0.3), which the training windows' corrections
+    hide (training loss 0.870 against 0.871 at the true optimum); predicted from
+    the data's states the training force is 42 % of its spread off. Fitted
+    along the second path it is 2 %, and that baseline is kept."""
+    report, truth = _diagnose(
+        "motor_coulomb", seed=11, values=effects_from_public({"motor_coulomb": CASES["motor_coulomb"]})
+    )
+    done = report["statistics"]["baseline_second_path"]
+    assert done["channel"] == "f" and done["train_nrmse"]["f"] > HIDDEN_NRMSE
+    assert done["train_nrmse_second_path"]["f"] < 0.05 and done["kept"] == "second path"
+    assert report["baseline"]["params"]["f_c"] == pytest.approx(truth["params"]["f_c"], rel=0.1)
+    assert report["baseline"]["val_nrmse"]["f"] < 0.1
+    assert not any("wrong optimum" in w for w in report["warnings"])
 
 
 def test_a_small_dead_band_whose_screening_stays_negligible_is_refitted_and_named(monkeypatch):
@@ -629,11 +647,15 @@ def test_two_effects_are_named_by_forward_selection_a_small_second_too():
         assert final[k] == pytest.approx(v, rel=0.05), (k, final[k])
 
 
-def _diagnosed_spying_refits(monkeypatch, rig: dict, values: dict, seed: int):
+def _diagnosed_spying_refits(monkeypatch, rig: dict, values: dict, seed: int, input_blind_noise: bool = False):
     """The report (no learned correction) of a 60 s pair-benchmark log, rebuilt
     from its rig (`RigConfig` fields), true values and seed, and every full
-    refit made on the way, by its effects."""
+    refit made on the way, by its effects. `input_blind_noise`: the log's noise
+    levels as estimated before the input was taken out (the current's twice
+    its true level), under which the case was found."""
     log, _ = generate(SynthConfig(rig=RigConfig(**rig), values=values, duration_s=60.0, seed=seed))
+    if input_blind_noise:
+        monkeypatch.setattr(_data, "noise_std", lambda y, quantum, u=None: noise_std(y, quantum))
     real, refits = D._refit, {}
 
     def spy(models, datas, free, start, effects, *args, **kw):
@@ -653,7 +675,9 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     true 0.33), so from there every pair screens better by moving the guide
     back, and strand friction screened fourth: a sensor delay was named second.
     Strand friction, the other leader, refitted from its own fit with the
-    offset added, is named with both sizes."""
+    offset added, is named with both sizes. The case needs the input-blind
+    noise levels: with the current weighted at its true noise the offset's
+    refit keeps the guide friction (0.36 N) and the miss does not arise."""
     rig = dict(
         load_mass_kg=0.43083195955357184, spring_k_n_per_m=2617.171590728637, spring_free_x_m=-0.0061372454430371195
     )
@@ -663,7 +687,7 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
         "k_s": 62602.60526024564, "c_s": 8.191704216221385, "f_c": 0.3329583407169351,
         "c_v": 1.6299883847385743, "mu_s": 0.1300689825248473, "i_off": 0.039220316457499974,
     }  # fmt: skip
-    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=54282830)
+    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=54282830, input_blind_noise=True)
     # the case as described: the first's refit bent the guide friction
     assert refits[("current_offset",)][0].values["f_c"] > 1.0
     assert sorted(report["final"]["effects"]) == ["current_offset", "strand_friction"], report["summary"]
@@ -680,7 +704,9 @@ def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(
     growth (whose refit, the friction missing, takes k_s to the integration
     limit), so it is named first and the friction second. Radius growth
     refitted beside the friction, from its own fit, predicts better still: it
-    replaces the stiffening, at both true sizes, and the summary says so."""
+    replaces the stiffening, at both true sizes, and the summary says so.
+    Under the input-blind noise levels, as found: with the current at its true
+    noise the radius growth alone predicts better and is named first."""
     rig = dict(
         load_mass_kg=1.2331924458247372, spring_k_n_per_m=1718.096439977877, spring_free_x_m=-0.00976077283253672
     )
@@ -690,7 +716,7 @@ def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(
         "k_s": 48173.154729916154, "c_s": 3.877632272040888, "f_c": 0.21557051522109022,
         "c_v": 6.577776349112973, "rho": 0.0014142135623730942, "tau_c": 0.00179015433635532,
     }  # fmt: skip
-    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=931780573)
+    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=931780573, input_blind_noise=True)
     # the case as described: the stiffening's pair with the friction was refitted
     stiff = next(f for f in report["findings"] if f["effect"] == "nonlinear_stiffness")
     rg = next(f for f in report["findings"] if f["effect"] == "radius_growth" and not f["second"])
