@@ -67,7 +67,7 @@ def noise_std(
     half = window // 2
     resid = (y - savgol(y, window, order))[half:-half]
     dof = resid.size
-    if u is not None:
+    if u is not None and resid.size >= 100:  # fewer: the regression takes noise too (13 % at 20)
         ru = np.asarray(u, float)
         ru = (ru - savgol(ru, window, order))[half:-half]
         m = resid.size
