@@ -203,9 +203,11 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
     base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0, columns=cols)
-    ahead.wait("outputs")
-    base, second_path = _unhidden_baseline(base, models, datas, free, values0, opts, n_train, mask0, cols, say)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
+    ahead.wait("outputs")
+    t_check = time.perf_counter()
+    base, second_path = _unhidden_baseline(base, models, datas, free, values0, opts, n_train, mask0, cols, say)
+    timing["baseline_check_s"] = time.perf_counter() - t_check
     train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma, cols)
 
     def loc(y, effects=()):
