@@ -22,6 +22,7 @@ from ._fit import (
     build_problem,
     fit,
     predict,
+    reweight,
     simulate_windows,
     values_of,
 )
@@ -45,8 +46,9 @@ class Stage:
     # (logs, C) the noise levels whose inverse weighs the channels in the
     # objective `y` solves; None: the training problem's (the baseline's)
     sigma: np.ndarray | None = None
-    # a full refit's training loss (sum of squares per scored sample, under
-    # `sigma`): refits from different starts compare on it; None: not refitted
+    # a full refit's training loss (its likelihood with the noise levels
+    # profiled out, `_profile_nll`): refits of the same effects from different
+    # starts compare on it; None: not refitted
     train_loss: float | None = None
 
 
@@ -182,15 +184,27 @@ def _refit(models, datas, free, values: dict, effects, train: Problem, val: Prob
         datas,
         free,
         values,
-        dataclasses.replace(opts, reweight=False),
+        dataclasses.replace(opts, reweight=True),
         [(0, n_train)],
         label=f"refit {'+'.join(effects)}{tag}",
         mask=mask,
         columns=train.columns,
     )
-    # fitted with the log's noise estimates as weights, not the baseline's
+    # the log's noise estimates, then the refit's own residuals (maximum
+    # likelihood); starts compare on the likelihood with the noise profiled out
     st = _stage(effects, train, val, mask, res.solution[0], res.solution[1])
-    return dataclasses.replace(st, sigma=res.sigma, train_loss=res.loss)
+    return dataclasses.replace(st, sigma=res.sigma, train_loss=_profile_nll(res, datas))
+
+
+def _profile_nll(res, datas) -> float:
+    """The fit's negative log-likelihood per scored sample with each log's
+    channel noise at its maximum-likelihood level (up to a constant):
+    sum over logs k, channels c of n_kc log sigma*_kc, over sum n_kc."""
+    quanta = np.stack([d.quanta for d in datas])
+    _, best = reweight(res.problem, res.solution, res.windows.log, res.sigma, quanta)
+    scored = np.asarray(res.problem.weight) > 0
+    n = np.stack([scored[res.windows.log == k].sum(axis=(0, 1)) for k in range(best.shape[0])])
+    return float(np.sum(n * np.log(best)) / np.sum(n))
 
 
 def _gain(before: dict, after: dict) -> float:

@@ -2,6 +2,7 @@
 accepts nothing, an off-catalogue mechanism is located and corrected, and the
 report keeps the tsa-diagnosis/1 contract."""
 
+import dataclasses
 import json
 import math
 
@@ -22,7 +23,7 @@ from identification._filters import noise_std
 from identification._fit import initial_point
 from identification._report import _summary
 from identification._stage import _moved
-from identification._thresholds import ACCEPT_REL, HIDDEN_NRMSE, REFIT_TOP
+from identification._thresholds import ACCEPT_REL, HIDDEN_NRMSE, REFIT_TOP, SECOND_REL
 from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -382,8 +383,6 @@ def test_friction_that_pushes_the_load_is_not_accepted():
 def _catalogue_start(seed):
     """A fresh log and what the diagnosis starts from (`catalogue_models`), with
     quiet options, its length, the training span's and the noise levels."""
-    import dataclasses
-
     from identification._fit import DEFAULT_OPTIONS
 
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=seed))
@@ -634,28 +633,40 @@ def test_two_effects_are_named_by_forward_selection_a_small_second_too():
     """Asymmetric guide friction with a 0.03 V dead band beside it: the first is
     named, then the dead band by forward selection, though its held screening
     beside the first gains only about 0.3 % (under SECOND_REL) at a tenth of
-    its size; refitted, both sizes are found."""
+    its size; refitted, it clears SECOND_REL and both sizes are found."""
     truth = {"asymmetric_friction": CASES["asymmetric_friction"], "deadzone": {"u_dz": 0.03}}
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=11, values=effects_from_public(truth)))
     report = diagnose_log(log, "two effects.csv", progress=False, allow_correction=False)
     assert sorted(report["final"]["effects"]) == sorted(truth), report["summary"]
     second = next(f for f in report["findings"] if f["accepted"] and f["second"])
-    assert second["effect"] == "deadzone" and second["improvement"] > 0.1  # over the first alone
+    assert second["effect"] == "deadzone" and second["improvement"] > SECOND_REL  # over the first alone
     final = report["final"]["params"]
     assert final["u_dz"] == pytest.approx(0.03, rel=0.02)
     for k, v in CASES["asymmetric_friction"].items():
         assert final[k] == pytest.approx(v, rel=0.05), (k, final[k])
 
 
-def _diagnosed_spying_refits(monkeypatch, rig: dict, values: dict, seed: int, input_blind_noise: bool = False):
+def _diagnosed_spying_refits(
+    monkeypatch, rig: dict, values: dict, seed: int, input_blind_noise: bool = False, unweighted=()
+):
     """The report (no learned correction) of a 60 s pair-benchmark log, rebuilt
     from its rig (`RigConfig` fields), true values and seed, and every full
     refit made on the way, by its effects. `input_blind_noise`: the log's noise
     levels as estimated before the input was taken out (the current's twice
-    its true level), under which the case was found."""
+    its true level), under which the case was found. `unweighted`: single
+    effects whose refits are made as before the refits were reweighted, under
+    the log's noise estimates alone (that is how the case's premise arose)."""
     log, _ = generate(SynthConfig(rig=RigConfig(**rig), values=values, duration_s=60.0, seed=seed))
     if input_blind_noise:
         monkeypatch.setattr(_data, "noise_std", lambda y, quantum, u=None: noise_std(y, quantum))
+    real_fit, labels = S.fit, {f"refit {e}" for e in unweighted}
+
+    def fit(models, datas, free, start, opts, *args, label="fit", **kw):
+        if label in labels:
+            opts = dataclasses.replace(opts, reweight=False)
+        return real_fit(models, datas, free, start, opts, *args, label=label, **kw)
+
+    monkeypatch.setattr(S, "fit", fit)
     real, refits = D._refit, {}
 
     def spy(models, datas, free, start, effects, *args, **kw):
@@ -676,8 +687,10 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     back, and strand friction screened fourth: a sensor delay was named second.
     Strand friction, the other leader, refitted from its own fit with the
     offset added, is named with both sizes. The case needs the input-blind
-    noise levels: with the current weighted at its true noise the offset's
-    refit keeps the guide friction (0.36 N) and the miss does not arise."""
+    noise levels and the offset's refit under the log's noise estimates
+    alone: with the current weighted at its true noise the refit keeps the
+    guide friction (0.36 N), and reweighted by its own residuals it raises it
+    to 0.69 N only, and the miss does not arise."""
     rig = dict(
         load_mass_kg=0.43083195955357184, spring_k_n_per_m=2617.171590728637, spring_free_x_m=-0.0061372454430371195
     )
@@ -687,7 +700,9 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
         "k_s": 62602.60526024564, "c_s": 8.191704216221385, "f_c": 0.3329583407169351,
         "c_v": 1.6299883847385743, "mu_s": 0.1300689825248473, "i_off": 0.039220316457499974,
     }  # fmt: skip
-    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=54282830, input_blind_noise=True)
+    report, refits = _diagnosed_spying_refits(
+        monkeypatch, rig, values, seed=54282830, input_blind_noise=True, unweighted=("current_offset",)
+    )
     # the case as described: the first's refit bent the guide friction
     assert refits[("current_offset",)][0].values["f_c"] > 1.0
     assert sorted(report["final"]["effects"]) == ["current_offset", "strand_friction"], report["summary"]
@@ -698,41 +713,42 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
 
 
 def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(monkeypatch):
-    """pair_benchmark_run2.json's miss (case 6, entropy
-    210605182290333106598062749693210951588): radius growth beside motor
-    Coulomb friction. Alone, the stiffening predicts better than the radius
-    growth (whose refit, the friction missing, takes k_s to the integration
-    limit), so it is named first and the friction second. Radius growth
-    refitted beside the friction, from its own fit, predicts better still: it
-    replaces the stiffening, at both true sizes, and the summary says so.
-    Under the input-blind noise levels, as found: with the current at its true
-    noise the radius growth alone predicts better and is named first."""
+    """probe_refit_reweight_pair_run1.json's case 5 (pair_benchmark.py, entropy
+    146107431508383259283489336636900427148): 1.41e-3 /rev of radius growth
+    beside 0.18 N of asymmetric guide friction. Alone, the stiffening predicts
+    better than the radius growth, so it is named first and the asymmetry
+    second. Radius growth refitted beside the asymmetry, from its own fit,
+    predicts better still: it replaces the stiffening, at both true sizes, and
+    the summary says so."""
     rig = dict(
-        load_mass_kg=1.2331924458247372, spring_k_n_per_m=1718.096439977877, spring_free_x_m=-0.00976077283253672
+        load_mass_kg=0.40185289589460693, spring_k_n_per_m=1175.6929648782982, spring_free_x_m=-0.007832230662721408
     )
     values = {
-        "R": 8.625531849235879, "K_t": 0.11503057303761843, "K_b": 0.06906527773096034,
-        "J": 0.0003800644475679148, "b": 0.00025869824384568135, "r": 0.0008423778490727746,
-        "k_s": 48173.154729916154, "c_s": 3.877632272040888, "f_c": 0.21557051522109022,
-        "c_v": 6.577776349112973, "rho": 0.0014142135623730942, "tau_c": 0.00179015433635532,
+        "R": 8.963747152904352, "K_t": 0.11266493767220036, "K_b": 0.06509251648531851,
+        "J": 0.00040638493139555235, "b": 0.0001725372252302735, "r": 0.0007993627074635003,
+        "k_s": 37589.62595918128, "c_s": 3.957926543584345, "f_c": 0.31360404694883004,
+        "c_v": 2.2228891081050466, "f_asym": 0.1823166184304278, "rho": 0.0014142135623730942,
     }  # fmt: skip
-    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=931780573, input_blind_noise=True)
-    # the case as described: the stiffening's pair with the friction was refitted
+    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=1901130591)
+    # the case as described: the stiffening's pair with the asymmetry was refitted
     stiff = next(f for f in report["findings"] if f["effect"] == "nonlinear_stiffness")
     rg = next(f for f in report["findings"] if f["effect"] == "radius_growth" and not f["second"])
-    assert stiff["val_loss"] < rg["val_loss"] and ("nonlinear_stiffness", "motor_coulomb") in refits
-    assert sorted(report["final"]["effects"]) == ["motor_coulomb", "radius_growth"], report["summary"]
+    assert stiff["val_loss"] < rg["val_loss"] and ("nonlinear_stiffness", "asymmetric_friction") in refits
+    assert sorted(report["final"]["effects"]) == ["asymmetric_friction", "radius_growth"], report["summary"]
     final = report["final"]["params"]
-    assert final["rho"] == pytest.approx(values["rho"], rel=0.015)
-    assert final["tau_c"] == pytest.approx(values["tau_c"], rel=0.015)
+    assert final["rho"] == pytest.approx(values["rho"], rel=0.01)
+    assert final["f_up"] == pytest.approx(values["f_c"] + values["f_asym"], rel=0.02)
+    assert final["f_down"] == pytest.approx(values["f_c"] - values["f_asym"], rel=0.05)
     assert stiff["replaced_by"]["effect"] == "radius_growth" and rg["in_place_of"] == "nonlinear_stiffness"
-    assert refits[("radius_growth", "motor_coulomb")][0].val["val_loss"] == pytest.approx(report["final"]["val_loss"])
+    assert refits[("radius_growth", "asymmetric_friction")][0].val["val_loss"] == pytest.approx(
+        report["final"]["val_loss"]
+    )
     assert (
-        "String stiffening was accepted first, then replaced: beside motor Coulomb friction, radius growth "
+        "String stiffening was accepted first, then replaced: beside asymmetric guide friction, radius growth "
         "predicts the validation span" in report["summary"]
     )
-    # the sizes said are the final model's (the radius growth's own refit found 1.49e-3)
-    assert "rho 0.00141 /rev" in report["summary"] and "together with motor Coulomb friction" in report["summary"]
+    # the sizes said are the final model's
+    assert "rho 0.00141 /rev" in report["summary"] and "together with asymmetric guide friction" in report["summary"]
 
 
 def test_two_effects_that_only_help_together_are_named_together(monkeypatch):
@@ -741,7 +757,10 @@ def test_two_effects_that_only_help_together_are_named_together(monkeypatch):
     friction beside 4.2 mN m of motor Coulomb friction on a soft-spring rig.
     Each alone predicts worse than the baseline (its true model too), so
     forward selection had no first effect, and nothing was named; the two
-    refitted leaders fitted together are named, at their true sizes."""
+    refitted leaders fitted together are named, at their true sizes. The
+    leaders' refits are made under the log's noise estimates alone, as they
+    were then: reweighted by their own residuals, asymmetric friction alone
+    predicts 49 % better than the baseline, and is named first."""
     rig = dict(
         load_mass_kg=1.0343852412741583, spring_k_n_per_m=223.3274480088461, spring_free_x_m=-0.015105053206301521
     )
@@ -751,7 +770,9 @@ def test_two_effects_that_only_help_together_are_named_together(monkeypatch):
         "k_s": 41663.053156955364, "c_s": 2.245384116441735, "f_c": 0.40781969788188255,
         "c_v": 1.177200632196385, "f_asym": 0.09696137237434288, "tau_c": 0.004189582902259527,
     }  # fmt: skip
-    report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=411349478)
+    report, refits = _diagnosed_spying_refits(
+        monkeypatch, rig, values, seed=411349478, unweighted=("asymmetric_friction", "motor_coulomb")
+    )
     base = report["baseline"]["val_loss"]
     # the case as described: both refitted alone, neither past the margin
     for e in ("asymmetric_friction", "motor_coulomb"):
@@ -773,8 +794,6 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
     friction asymmetric and motor Coulomb friction, each pair's refit comes
     back with the guide friction pushing the load on its way down (f_down =
     -0.3 N): the diagnosis keeps the first effect alone."""
-    import dataclasses
-
     truth = {"asymmetric_friction": CASES["asymmetric_friction"], "motor_coulomb": CASES["motor_coulomb"]}
     log, _ = generate(SynthConfig(rig=RIG, duration_s=DURATION, seed=11, values=effects_from_public(truth)))
     real, pairs = D._refit, []
@@ -804,8 +823,6 @@ def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(mon
     control log, the correction forced and said to clear its margin, the
     refit is stood in for by the baseline with 5 % more resistance at half its
     validation loss: restated over that, the correction gains nothing."""
-    import dataclasses
-
     import identification._plots_diagnose as P
 
     real, real_plot, seen = D._fit_correction, P.plot_diagnosis, {}
@@ -882,8 +899,6 @@ def test_a_correction_that_no_longer_clears_its_margin_after_a_withdrawal_is_not
     does not reach (blind run 22's case 8: a cable above 11.2 mm, validation
     up to 10.2 mm, reported as accepted and cutting the loss by -0 %). The
     correction's fit, its two judgements and the withdrawal are stood in for."""
-    import dataclasses
-
     calls = []
 
     def fitted(log, accepted, final, *a, **kw):
