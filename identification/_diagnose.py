@@ -52,7 +52,6 @@ from ._report import _finding, _report
 from ._stage import (
     EFFECT_PARAMS,
     Stage,
-    _from_states,
     _gain,
     _inside,
     _mask,
@@ -71,13 +70,13 @@ from ._stderr import effect_stderr
 from ._thresholds import (
     ACCEPT_REL,
     CORRECTION_REL,
-    HIDDEN_NRMSE,
     REFIT_REL,
     REFIT_TOP,
     REPORT_Z,
     SECOND_REL,
     STRUCTURE_Z,
 )
+from ._unhidden import unhidden
 from ._withdraw import _against_refit, _withdraw
 
 
@@ -144,40 +143,6 @@ def validation_loss(
     return _validation(val, initial_point(val, vals)[0], mask)
 
 
-def _unhidden_baseline(base, models, datas, free, values0, opts, n_train, mask, cols, say):
-    """The baseline, checked against an optimum the training windows' state
-    corrections hide: predicted from the data's states alone (as the validation
-    span is), a channel of the training span off by more than HIDDEN_NRMSE of
-    its spread. Then it is fitted again along a second path (the string and
-    guide held until the noise levels are reweighted) and whichever predicts
-    the training span better from the data's states is kept (the test case of
-    motor Coulomb friction: f_c 5.08 N, true 0.3, the load held in place,
-    training loss 0.870 against the true optimum's 0.871, force nrmse 0.42).
-    Returns the baseline and what was done (None where nothing was)."""
-    nrmse = _from_states(base.problem, base.solution[0], mask)
-    worst = max(nrmse["val_nrmse"], key=nrmse["val_nrmse"].get)
-    if nrmse["val_nrmse"][worst] <= HIDDEN_NRMSE:
-        return base, None
-    say(
-        f"diagnose: predicted from the data's states, the baseline misses the training {L.NAMES[worst]} by "
-        f"{100 * nrmse['val_nrmse'][worst]:.0f} % of its spread: fitting it again, the string and guide held "
-        "until the noise levels are reweighted"
-    )
-    held = dataclasses.replace(opts, hold_until_reweighted=True)
-    other = fit(
-        models, datas, free, values0, held, [(0, n_train)], label="baseline, second path", mask=mask, columns=cols
-    )
-    o = _from_states(other.problem, other.solution[0], mask)
-    kept = o["val_loss"] < nrmse["val_loss"]
-    done = {
-        "channel": worst,
-        "train_nrmse": nrmse["val_nrmse"],
-        "train_nrmse_second_path": o["val_nrmse"],
-        "kept": "second path" if kept else "first",
-    }
-    return (other if kept else base), done
-
-
 def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, allow_correction, force_correction):
     t_start = time.perf_counter()
     timing = {}
@@ -206,7 +171,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["baseline_fit_s"] = time.perf_counter() - t_start
     ahead.wait("outputs")
     t_check = time.perf_counter()
-    base, second_path = _unhidden_baseline(base, models, datas, free, values0, opts, n_train, mask0, cols, say)
+    base, second_path = unhidden(
+        base, models, datas, free, values0, opts, [(0, n_train)], say, "baseline", mask=mask0, columns=cols
+    )
     timing["baseline_check_s"] = time.perf_counter() - t_check
     train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma, cols)
 

@@ -389,6 +389,8 @@ class FitResult:
     logs: list = dataclasses.field(default_factory=list)
     p0_stderr: float | None = None
     k_tau: dict | None = None
+    # what the check against a hidden optimum did (`_unhidden.unhidden`); None: nothing
+    second_path: dict | None = None
 
 
 def build_problem(

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import equinox as eqx
 import jax
@@ -18,6 +19,7 @@ from ._fit import DEFAULT_OPTIONS, FitOptions, FitResult, fit, values_of
 from ._ktau import fit_k_tau
 from ._tsa import TSAFitModel
 from ._uncertainty import uncertainty
+from ._unhidden import unhidden
 
 BASELINE_FREE = ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v")
 
@@ -55,15 +57,19 @@ def fit_logs(
     with_uncertainty: bool = True,
 ) -> FitResult:
     """Fit `free` (plus the internal parameters of `effects`) to one or more logs,
-    shared across logs; `p0` is derived per log. Adds `.uncertainty` and
-    `.k_tau` (from the first log) to the result."""
+    shared across logs; `p0` is derived per log. The fit is checked against
+    an optimum the windows' state corrections hide (`unhidden`; what was done
+    in `.second_path`). Adds `.uncertainty` and `.k_tau` (from the first log)
+    to the result."""
     models, datas = models_for(logs, effects)
     values = start_values(logs, start)
     free = tuple(free) + tuple(n for e in effects for n in EFFECTS[e].internal if n not in free)
     held = {k: v for k, v in models[0].unresolved(values, min(d.dt for d in datas)).items() if k in free}
     free = tuple(n for n in free if n not in held)
     result = fit(models, datas, free, values, options, spans, label)
-    result.effects, result.logs = tuple(effects), logs
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if options.progress else (lambda m: None)
+    result, second_path = unhidden(result, models, datas, free, values, options, spans, say, label)
+    result.effects, result.logs, result.second_path = tuple(effects), logs, second_path
     if with_uncertainty:
         result.uncertainty = uncertainty(result)
         result.p0_stderr = _p0_stderr(result)
@@ -128,5 +134,6 @@ def params_document(result: FitResult) -> dict:
         "per_log": [{"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)],
         "noise_std": [dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma],
         "start": result.start.get("chosen"),
+        "second_path": result.second_path,
     }
     return doc

@@ -15,7 +15,6 @@ import numpy as np
 import tsa_jax as T
 from tsa_jax._effects import EFFECTS, effect_to_public
 
-from . import _locate as L
 from ._fit import (
     Problem,
     _minimise,
@@ -31,6 +30,7 @@ from ._progress import Progress
 from ._thresholds import (
     CORRECTION_STEPS,
 )
+from ._unhidden import scores
 
 EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
 
@@ -67,31 +67,7 @@ def _validation(problem_val: Problem, z, mask) -> dict:
     """nrmse per channel (RMS error / std of the measured channel over the span),
     their mean square (val_loss) and the noise-normalised sum of squares."""
     p = eqx.tree_at(lambda q: q.mask, problem_val, jnp.asarray(mask))
-    return _scores(p, np.asarray(predict(p, z)))
-
-
-def _from_states(problem: Problem, z, mask) -> dict:
-    """`_validation`'s figures for a problem with window nuisances (the
-    training span), predicted from the data's states alone: its nuisances
-    zero, through the `simulate_windows` compiled for it."""
-    p = eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask))
-    nu = jnp.zeros((p.u.shape[0], len(p.nuis_idx)), z.dtype)
-    return _scores(p, np.asarray(simulate_windows(p, z, nu)[0]))
-
-
-def _scores(p: Problem, out: np.ndarray) -> dict:
-    y, w = np.asarray(p.y), np.asarray(p.weight)
-    scored = w > 0
-    nrmse, ssr = {}, 0.0
-    for c, name in enumerate(L.CHANNELS):
-        sel = scored[..., c]
-        e = (out - y)[..., c][sel]
-        meas = y[..., c][sel]
-        nrmse[name] = float(np.sqrt(np.mean(e**2)) / max(np.std(meas), 1e-300))
-        ssr += float(np.sum((e * w[..., c][sel]) ** 2))
-    if not np.isfinite(ssr):
-        ssr = math.inf
-    return {"val_nrmse": nrmse, "val_loss": float(np.mean([v**2 for v in nrmse.values()])), "ssr": ssr}
+    return scores(p, np.asarray(predict(p, z)))
 
 
 def _series(train: Problem, starts_t, y, val: Problem, starts_v, z_val, n: int):

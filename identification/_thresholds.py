@@ -45,7 +45,7 @@ REPORT_Z = 5.0
 POOR_NRMSE = 0.5
 # The same check on the training span, predicted from the data's states alone
 # (the fit's window corrections off), before any effect is tried: above it the
-# baseline is fitted again along a second path (`_unhidden_baseline`). The
+# baseline is fitted again along a second path (`_unhidden.unhidden`). The
 # stuck-load optimum of the motor-Coulomb test case: 0.42 on the force, the
 # true optimum's channels 0.016-0.048.
 HIDDEN_NRMSE = 0.2

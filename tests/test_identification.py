@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 import identification as I
+from identification._thresholds import HIDDEN_NRMSE
 from tsa_jax import RigConfig
+from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
 
 # A rig where every baseline parameter leaves a trace in 60 s of 100 Hz data: the
@@ -67,6 +69,7 @@ def test_params_document_follows_the_schema(recovery):
     assert set(doc["k_tau"]) == {"alpha", "beta", "gamma"}
     assert doc["k_tau_quality"]["model_rel_rms"] < 0.1
     assert doc["rig"]["spring_k_n_per_m"] == 4000.0
+    assert doc["fit"]["second_path"] is None  # predicted from the data's states, nothing was far off
 
 
 def test_k_tau_follows_the_string_model(recovery):
@@ -77,6 +80,24 @@ def test_k_tau_follows_the_string_model(recovery):
     assert np.all(curve > 0)
     # torque over force of the helix, theta r^2 / p, grows with the stroke
     assert curve[-1] > curve[0]
+
+
+def test_a_fit_whose_window_corrections_hide_a_held_load_is_made_again():
+    """The diagnosis's motor-Coulomb test log (the friction not modelled), fitted
+    on its first 21 s: the fit holds the load in place with guide friction
+    (its force, predicted from the data's states, 38 % of its spread off), at
+    a lower loss than the true optimum's, which the windows' state corrections
+    hide. Fitted again along the second path, the force is a few per cent off
+    and the guide friction the truth's; that fit is kept and said so."""
+    rig = RigConfig(spring_k_n_per_m=600.0, spring_free_x_m=-0.01)
+    values = effects_from_public({"motor_coulomb": {"tau_c": 0.008}})
+    log, truth = generate(SynthConfig(rig=rig, duration_s=30.0, seed=11, values=values))
+    result = I.fit_logs([log], spans=[(0, 2100)], options=I.FitOptions(progress=False), with_uncertainty=False)
+    done = result.second_path
+    assert done["channel"] == "f" and done["train_nrmse"]["f"] > HIDDEN_NRMSE
+    assert done["train_nrmse_second_path"]["f"] < 0.05 and done["kept"] == "second path"
+    assert result.values["f_c"] == pytest.approx(truth["truth"]["values"]["f_c"], rel=0.1)
+    assert I.params_document(result)["fit"]["second_path"] == done
 
 
 def test_several_logs_share_parameters(tmp_path):
