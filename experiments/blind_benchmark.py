@@ -46,6 +46,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 
 from identification._diagnose import diagnose_log, validation_loss  # noqa: E402
+from identification._fit import DEFAULT_OPTIONS  # noqa: E402
 from identification._thresholds import ACCEPT_REL, CORRECTION_REL  # noqa: E402
 from tsa_jax._effects import EFFECT_NAMES  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
@@ -119,10 +120,18 @@ def oracle(log, truth_doc, kind, base, cfg) -> dict:
     it no method can find it from this log."""
     effects = (kind,) if kind in EFFECT_NAMES else ()
     hidden = (cfg.hidden, cfg.hidden_weights) if kind in OFF_CATALOGUE else None
-    loss = validation_loss(log, truth_doc["truth"]["values"], effects, hidden=hidden)["val_loss"]
+    # The true model need not integrate at the diagnosis's substeps (its fits
+    # are kept where the string's axial mode is resolved; blind run 29's
+    # 3.9e3 1/m stiffening overflowed there): then at twice as many, up to 40.
+    opts = DEFAULT_OPTIONS
+    loss = validation_loss(log, truth_doc["truth"]["values"], effects, options=opts, hidden=hidden)["val_loss"]
+    while not np.isfinite(loss) and opts.substeps < 40:
+        opts = dataclasses.replace(opts, substeps=2 * opts.substeps)
+        loss = validation_loss(log, truth_doc["truth"]["values"], effects, options=opts, hidden=hidden)["val_loss"]
     gain = 1 - loss / base
     margin = CORRECTION_REL if kind in OFF_CATALOGUE else ACCEPT_REL
     out = {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > margin)}
+    out["oracle_substeps"] = opts.substeps
     if hidden is not None:
         # The mechanism's own worth on the validation span: the true model
         # against itself without the mechanism. The true model's reduction from
@@ -131,7 +140,7 @@ def oracle(log, truth_doc, kind, base, cfg) -> dict:
         # does not reach the mechanism (blind run 22's case 8: a cable's knee
         # above every validation position) that is all of it, and no learned
         # correction can be confirmed there.
-        without = validation_loss(log, truth_doc["truth"]["values"], effects)["val_loss"]
+        without = validation_loss(log, truth_doc["truth"]["values"], effects, options=opts)["val_loss"]
         out["mechanism_gain"] = 1 - loss / without
         out["detectable"] = bool(gain > margin and out["mechanism_gain"] > margin)
     return out
