@@ -51,22 +51,29 @@ def unhidden(result: FitResult, models, datas, free, start, options, spans, say,
     training loss 0.870 against the true optimum's 0.871, force nrmse 0.42).
     Returns the fit kept and what was done (None where nothing was)."""
     first = from_states(result.problem, result.solution[0])
-    worst = max(first["val_nrmse"], key=first["val_nrmse"].get)
-    if first["val_nrmse"][worst] <= HIDDEN_NRMSE:
+    off = {c: v if np.isfinite(v) else math.inf for c, v in first["val_nrmse"].items()}  # NaN: a prediction lost
+    worst = max(off, key=off.get)
+    if off[worst] <= HIDDEN_NRMSE:
         return result, None
+    miss = f"by {100 * off[worst]:.0f} % of its spread" if math.isfinite(off[worst]) else "(not finite)"
     say(
-        f"{label}: predicted from the data's states, the fit misses the {L.NAMES[worst]} by "
-        f"{100 * first['val_nrmse'][worst]:.0f} % of its spread: fitting it again, the string and guide held "
-        "until the noise levels are reweighted"
+        f"{label}: predicted from the data's states, the fit misses the {L.NAMES[worst]} {miss}: fitting it "
+        "again, the string and guide held until the noise levels are reweighted"
     )
     held = dataclasses.replace(options, hold_until_reweighted=True)
     other = fit(models, datas, free, start, held, spans, label=f"{label}, second path", **fit_kw)
     second = from_states(other.problem, other.solution[0])
-    kept = second["val_loss"] < first["val_loss"]
+    # a first prediction that is not finite (NaN compares false) gives way to a finite second
+    kept = bool(np.isfinite(second["val_loss"]) and not second["val_loss"] >= first["val_loss"])
     done = {
         "channel": worst,
-        "train_nrmse": first["val_nrmse"],
-        "train_nrmse_second_path": second["val_nrmse"],
+        "train_nrmse": _finite(first["val_nrmse"]),
+        "train_nrmse_second_path": _finite(second["val_nrmse"]),
         "kept": "second path" if kept else "first",
     }
     return (other if kept else result), done
+
+
+def _finite(nrmse: dict) -> dict:
+    """JSON's numbers: a value that is not finite as None."""
+    return {c: v if math.isfinite(v) else None for c, v in nrmse.items()}
