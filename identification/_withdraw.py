@@ -35,10 +35,13 @@ from ._thresholds import (
 # test cannot tell them apart, and the named mechanism is kept as the better
 # explanation of the same thing (motor Coulomb friction is a shaft_friction
 # profile that does not depend on twist; in blind run 7 the test withdrew a true
-# 4.2 mN m of it).
+# 4.2 mN m of it). The load's friction profile b(x) tanh(v) is odd in v, so it
+# cannot take over guide friction's asymmetry (f_asym |tanh v|), which is
+# tested: beside a 0.7 N sticky stretch a true 0.2 N of it adds 89 % on top of
+# the correction and stays; on blind run 28's second sticky stretch 0.01 N of
+# it (0.45 N up, 0.43 down) adds 0.04 % and is withdrawn.
 REPRESENTS = {
     "shaft_friction": ("motor_coulomb", "strand_friction", "deadzone"),
-    "load_friction": ("asymmetric_friction",),
 }
 
 

@@ -219,6 +219,23 @@ def test_off_catalogue_mismatch_is_located_and_corrected():
     assert validation_loss(log, tv, hidden=(spot, (0.7,)))["val_loss"] < 0.97 * plain
 
 
+def test_an_asymmetry_beside_a_sticky_stretch_is_tested_under_the_correction_and_kept():
+    """Guide friction 0.5 N up, 0.1 N down, and a 0.7 N sticky stretch: the
+    asymmetry is named, the load's friction correction takes the stretch, and
+    the asymmetry, which that profile (odd in the velocity) cannot represent,
+    is tested for withdrawal and kept, at its size."""
+    values = effects_from_public({"asymmetric_friction": CASES["asymmetric_friction"]})
+    hidden = dict(hidden=StickySpot(lo=0.006, hi=0.012), hidden_weights=(0.7,), hidden_info={"kind": "sticky"})
+    report, _ = _diagnose("asymmetry and sticky", seed=13, values=values, **hidden)
+    corr = report["correction"]
+    assert corr["accepted"] and list(corr["groups"]) == ["load_friction"], corr["description"]
+    assert report["final"]["effects"] == ["asymmetric_friction"], report["summary"]
+    found = next(f for f in report["findings"] if f["accepted"])
+    assert found.get("gain_over_correction", -1.0) > SECOND_REL, "tested for withdrawal and kept"
+    final = report["final"]["params"]
+    assert final["f_up"] - final["f_down"] == pytest.approx(0.4, rel=0.1)
+
+
 def _check_reference(report):
     """The correction is judged against the catalogue model refitted the way it
     was: its improvement is over that refit where the refit did better."""
