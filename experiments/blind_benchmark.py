@@ -101,6 +101,10 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "warnings": rep["warnings"],
         "baseline_second_path": rep["statistics"]["baseline_second_path"],
     }
+    # the final model's parameters beside the truth's (None: the truth has no
+    # such parameter, an effect named that is not there)
+    true = {**truth_doc["params"], **{k: v for e in truth_doc["effects"].values() for k, v in e.items()}}
+    out["params"] = {k: {"true": true.get(k), "final": v} for k, v in rep["final"]["params"].items()}
     if "correction" in rep:
         c = rep["correction"]
         out["correction"] = {
@@ -393,6 +397,8 @@ def summarise(cases, ss, args, wall, complete):
                 "detectable": c.get("detectable"),
                 "truth": c["truth"],
                 "correction": c.get("correction"),
+                # beside a load-friction correction, the guide's own friction
+                "f_c": c.get("params", {}).get("f_c"),
             }
             for c in hidden
         ],
@@ -475,6 +481,7 @@ def report(results):
             f"improvement {o['improvement']} "
             f"(from the baseline {o.get('improvement_from_baseline')}, above noise {o.get('reduction_above_noise')}, "
             f"true model {o.get('oracle_reduction')}, the mechanism's own term {o.get('mechanism_gain')})"
+            + (f"; f_c {o['f_c']['final']:.4g} N (true {o['f_c']['true']:.4g})" if o.get("f_c") else "")
         )
 
 

@@ -21,9 +21,10 @@ friction (a rough stretch of guide, a tight spot of the strands). The weights
 enter the dynamics linearly, so each group is fitted alone, ridge-regularised,
 by a few Levenberg-Marquardt steps taken on the host (`fit_groups`: a compiled
 Jacobian, the damped step by least squares), not by a second compiled solver;
-one Jacobian at the start serves every group's first step. The result is
-described by where it acts, how large it is and which state variables it
-depends on.
+one Jacobian at the start serves every group's first step. A friction
+profile's median is then moved into the constant friction beside it
+(`recentred`: only their difference is seen). The result is described by
+where it acts, how large it is and which state variables it depends on.
 """
 
 from __future__ import annotations
@@ -208,6 +209,52 @@ def weight_names(lib: FeatureLibrary) -> tuple[str, ...]:
     return tuple(f"{g}{k}" for g in GROUPS for k in range(lib.size(g)))
 
 
+def _weights(lib: FeatureLibrary, values: dict, group: str) -> np.ndarray:
+    return np.array([values[f"{group}{k}"] for k in range(lib.size(group))])
+
+
+def _basis(lib: FeatureLibrary, values: dict, group: str, grid) -> np.ndarray:
+    """`group`'s basis functions (hats or bumps) on `grid`, shape (len(grid), K),
+    at the centres and width held in `values`."""
+    var = "x" if group.startswith("load") else "t"
+    prefix, basis = ("", _hats) if group.endswith("static") else ("f", _bumps)
+    centres = np.array([values[f"{prefix}c{var}{k}"] for k in range(lib.size(group))])
+    return np.asarray(basis(jnp.asarray(grid), jnp.asarray(centres), values[f"{prefix}w{var}"]))
+
+
+# The catalogue's constant friction beside each friction group. The load sees
+# only f_c - b(x) (the friction enters as -f_c tanh(v / v_eps), the profile as
+# +b(x) tanh(v / v_eps)), the shaft tau_c - d(theta) where motor Coulomb
+# friction is in the model; so a fit splits a constant between them as its
+# ridge and its start make it. Beside a 0.7 N sticky stretch of 6 mm on a
+# 0.3 N guide the correction's refit left f_c at 0.134 N and the rest of the
+# friction in a profile negative everywhere (f_down = f_c - f_asym came out
+# -0.06 N: unphysical, where 0.1 N was true).
+FOLDS = {"load_friction": "f_c", "shaft_friction": "tau_c"}
+
+
+def recentred(lib: FeatureLibrary, values: dict, group: str, x_range, theta_range, lower: float = 0.0) -> dict:
+    """`values` with `group`'s profile less its median m over the range
+    (`describe`'s grid) and m taken from the constant friction `FOLDS[group]`:
+    f_c' = f_c - m, b'(x) = b(x) - m, so f_c' - b'(x) = f_c - b(x) and the
+    friction outside the stretch where the profile acts is f_c'. The constant
+    is represented in the bumps by least squares, to about 1 % of m (4 % at
+    the ends of the range). f_c' is kept at or above `lower` (its bound); a
+    group without a fold is returned as it is."""
+    name = FOLDS.get(group)
+    if name is None or name not in values:
+        return dict(values)
+    grid = np.linspace(*(x_range if group.startswith("load") else theta_range), 200)
+    B = _basis(lib, values, group, grid)
+    w = _weights(lib, values, group)
+    m = float(np.median(B @ w))
+    m = min(m, float(values[name]) - lower)  # the constant friction stays physical
+    ones = np.linalg.lstsq(B, np.ones(grid.size), rcond=None)[0]
+    out = {**values, name: float(values[name]) - m}
+    out.update({f"{group}{k}": float(v) for k, v in enumerate(w - m * ones)})
+    return out
+
+
 def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
     """What the fitted correction looks like: its size per group, where it acts,
     and the mechanism that pattern suggests."""
@@ -215,14 +262,8 @@ def describe(lib: FeatureLibrary, values: dict, x_range, theta_range) -> dict:
     ts = np.linspace(*theta_range, 200)
     out = {}
     for g in GROUPS:
-        K = lib.size(g)
-        wk = np.array([values[f"{g}{k}"] for k in range(K)])
         grid = xs if g.startswith("load") else ts
-        var = "x" if g.startswith("load") else "t"
-        prefix, basis = ("", _hats) if g.endswith("static") else ("f", _bumps)
-        centres = np.array([values[f"{prefix}c{var}{k}"] for k in range(K)])
-        width = values[f"{prefix}w{var}"]
-        profile = (np.asarray(basis(jnp.asarray(grid), jnp.asarray(centres), width)) * wk).sum(axis=1)
+        profile = _basis(lib, values, g, grid) @ _weights(lib, values, g)
         # A constant part is what the baseline's own terms (f_c, the spring's
         # preload) trade against: where it acts is read off the profile less its
         # median, as the contiguous stretch around its extreme above half of it.

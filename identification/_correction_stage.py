@@ -14,9 +14,10 @@ import numpy as np
 import tsa_jax as T
 from tsa_jax._effects import EFFECTS
 
-from ._correction import GROUPS, FeatureLibrary, describe, fit_groups, library_specs, weight_names
+from ._correction import FOLDS, GROUPS, FeatureLibrary, describe, fit_groups, library_specs, recentred, weight_names
 from ._fit import (
     Problem,
+    _to_coord,
     initial_point,
     reweight,
     values_of,
@@ -150,10 +151,13 @@ def _fit_correction(
     if refitted:
         vals_g[k], gains[k] = full, gain_full
     best = int(np.argmax(gains))
+    group = groups[best]
     p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
     z_best, nu_best = y if refitted and best == k else (zs[best], nu0)
+    z_best = recentre(p2, z_best, group, cp.lib, cp.x_range, cp.theta_range)
+    vals_g[best] = _validation(cp.val, z_best, masks[best])  # the recentred model's own figures
+    gains[best] = _gain(final.val, vals_g[best])
     vals2 = {k: float(v_) for k, v_ in values_of(p2, z_best).items()}
-    group = groups[best]
     return {
         "val": vals_g[best],
         "gain": gains[best],
@@ -182,3 +186,20 @@ def refit_starts(ssqs, gains) -> list[tuple[int, str]]:
     order = [int(k) for k in np.argsort(ssqs)]
     out = [(order[0], ""), (order[0], " from zero")]
     return out + [(k, "") for k in dict.fromkeys(order[1:2] + [int(np.argmax(gains))]) if k != order[0]]
+
+
+def recentre(problem: Problem, z, group: str, lib: FeatureLibrary, x_range, theta_range):
+    """`z` (a point of `problem`, the correction's) with `group`'s profile
+    recentred on its median and the median moved into the constant friction
+    beside it (`recentred`), where that parameter is fitted (in `problem.mask`);
+    the model's predictions stay as they were, to the bumps' ripple."""
+    name = FOLDS.get(group)
+    if name not in problem.free or problem.mask[problem.free.index(name)] == 0:
+        return z
+    values = {k: float(v) for k, v in values_of(problem, z).items()}
+    new = recentred(lib, values, group, x_range, theta_range, T.SPECS[name].lower)
+    out = np.array(z)
+    for n in (name, *(w for w in weight_names(lib) if w.rstrip("0123456789") == group)):
+        j = problem.free.index(n)
+        out[j] = _to_coord(new[n], problem.coords[j])
+    return jnp.asarray(out, jnp.asarray(z).dtype)

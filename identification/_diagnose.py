@@ -335,6 +335,8 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             if correction["gain"] > CORRECTION_REL:
                 correction["accepted"] = True
                 final_corr = correction
+            else:  # it had cleared its margin: the summary says where it acts
+                correction["dropped"] = True
     timing["correction_s"] = time.perf_counter() - t4
     if final_corr and accepted:
         t5 = time.perf_counter()

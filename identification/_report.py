@@ -173,7 +173,8 @@ def _report(
     fin_vals = final_corr["val"] if final_corr else final.val
     final_block = {
         "effects": list(accepted),
-        "params": _public_params(final.values, accepted),
+        # the model the final figures are of: with a correction, its own fit
+        "params": _public_params(final_corr["values"] if final_corr else final.values, accepted),
         "val_nrmse": fin_vals["val_nrmse"],
         "val_loss": fin_vals["val_loss"],
     }
@@ -271,8 +272,9 @@ _WORDS = {
 
 
 def _unconfirmed(correction, reach: dict) -> list[str]:
-    """A sentence per group of the learned correction (accepted, then dropped
-    when restated after a withdrawal) whose active range the validation span
+    """A sentence per group of the learned correction (past its margin, then
+    dropped when restated over the catalogue model refitted alike, or after a
+    withdrawal) whose active range the validation span
     does not reach (`reach`: variable -> the validation span's [min, max]):
     there the validation cannot judge it."""
     out = []

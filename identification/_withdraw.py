@@ -12,6 +12,7 @@ import numpy as np
 from tsa_jax._effects import effect_to_public
 
 from ._correction import FeatureLibrary, describe
+from ._correction_stage import recentre
 from ._fit import (
     Problem,
     values_of,
@@ -114,8 +115,9 @@ def _without(corr: dict, effect: str, rest: Stage, catalogue: Problem, opts) -> 
     idx = jnp.asarray([train.free.index(k) for k in sorted(names)])
     z = jnp.asarray(corr["z"]).at[idx].set(z_rest[idx])
     p, y, _ = _full_refit(train, mask, (z, corr["nu"]), opts, f"without {effect}", f"the correction without {effect}")
-    values = {k: float(v) for k, v in values_of(p, y[0]).items()}
     group = next(iter(corr["groups"]))
+    y = (recentre(p, y[0], group, FeatureLibrary(), corr["x_range"], corr["theta_range"]), y[1])
+    values = {k: float(v) for k, v in values_of(p, y[0]).items()}
     got = _validation(val, y[0], mask)
     gain = _gain(rest.val, got)
     described = describe(FeatureLibrary(), values, corr["x_range"], corr["theta_range"])[group]

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from identification._correction import GROUPS, FeatureLibrary, hinge, levenberg_marquardt
+from identification._correction import GROUPS, FeatureLibrary, hinge, levenberg_marquardt, recentred
 from identification._correction_stage import refit_starts
 from tsa_jax._effects import OMEGA_EPS, V_EPS
 
@@ -124,6 +124,74 @@ def test_forces_continue_linearly_and_friction_by_its_edge_value_beyond_the_oute
     for theta in (100.0, 150.0, 400.0):
         tau = lib(jnp.float64(theta), jnp.float64(2.0), jnp.float64(0.01), jnp.float64(0.0), w2)[1]
         assert float(tau) == pytest.approx(edge, rel=1e-12)
+
+
+def _stretch_values(lib, f_c, level, lo, hi, xc=(0.004, 0.02)):
+    """Named values whose load friction profile is `level` (N, the profile's
+    sign: negative is extra friction) over [lo, hi] and 0 elsewhere, fitted by
+    least squares to that step on the bumps' range, beside guide friction f_c."""
+    grids = _grids(lib, xc, (0.0, 100.0))
+    Kf = lib.n_friction
+    fc, fw = np.linspace(*xc, Kf), (xc[1] - xc[0]) / (Kf - 1)
+    x = np.linspace(*xc, 400)
+    B = np.exp(-0.5 * ((x[:, None] - fc) / fw) ** 2)
+    b = np.linalg.lstsq(B, np.where((x > lo) & (x < hi), level, 0.0), rcond=None)[0]
+    return {**grids, "f_c": f_c, **{f"load_friction{k}": b[k] for k in range(Kf)}}
+
+
+def _load_friction(lib, values, x, v):
+    """The load's friction as the plant sees it: f_c tanh(v/v_eps) less the
+    correction's force (NumPy, from the bumps' sum)."""
+    w = _weights(lib, values)
+    corr = np.array([float(lib(50.0, 0.0, jnp.float64(xx), jnp.float64(v), w)[0]) for xx in x])
+    return values["f_c"] * np.tanh(v / V_EPS) - corr
+
+
+@pytest.mark.parametrize("shift", [-0.25, 0.2])
+def test_recentring_moves_the_profiles_constant_into_guide_friction_and_keeps_the_force(shift):
+    """A 0.7 N sticky stretch over a third of the stroke beside 0.3 N of guide
+    friction, fitted with a constant split off into the profile (either way):
+    recentred, f_c is the guide's friction outside the stretch again, the
+    profile's median is zero, and the friction the load meets is unchanged to
+    the bumps' ripple (1 % of the constant moved; 4 % at the range's ends)."""
+    lib = FeatureLibrary()
+    xr = (0.004, 0.02)
+    truth = _stretch_values(lib, 0.3, -0.7, 0.009, 0.014)
+    split = _stretch_values(lib, 0.3 + shift, 0.0, 0.0, 0.0)
+    ones = _stretch_values(lib, 0.0, 1.0, 0.0, 1.0)  # the constant 1 on the bumps' range
+    for k in range(lib.n_friction):
+        split[f"load_friction{k}"] = truth[f"load_friction{k}"] + shift * ones[f"load_friction{k}"]
+    got = recentred(lib, split, "load_friction", xr, (0.0, 100.0))
+    # the least-squares step rings outside the stretch: its own median is off zero
+    own = -_load_friction(lib, {**truth, "f_c": 0.0}, np.linspace(*xr, 200), 1.0) / np.tanh(1.0 / V_EPS)
+    assert got["f_c"] == pytest.approx(0.3 - np.median(own), abs=0.01 * abs(shift))
+    assert got["f_c"] == pytest.approx(0.3, abs=0.02)
+    x = np.linspace(*xr, 61)
+    for v in (-0.02, 0.01):
+        before, after = _load_friction(lib, split, x, v), _load_friction(lib, got, x, v)
+        np.testing.assert_allclose(after, before, atol=0.04 * abs(shift) * abs(np.tanh(v / V_EPS)) + 1e-12)
+    profile = -_load_friction(lib, {**got, "f_c": 0.0}, np.linspace(*xr, 200), 1.0) / np.tanh(1.0 / V_EPS)
+    assert abs(np.median(profile)) < 0.01 * abs(shift)  # to the ripple
+    assert profile.min() == pytest.approx(-0.7, abs=0.08)  # the stretch is still there
+    # the other groups are not touched, nor the centres
+    assert {k: v for k, v in got.items() if not k.startswith(("load_friction", "f_c"))} == {
+        k: v for k, v in split.items() if not k.startswith(("load_friction", "f_c"))
+    }
+
+
+def test_recentring_keeps_guide_friction_inside_its_bound_and_leaves_groups_without_a_constant():
+    """A profile that lowers the friction over most of the stroke by more than
+    f_c cannot have all of that moved: f_c stops at its bound. Static groups
+    have no constant friction beside them, and shaft friction's is motor
+    Coulomb friction, so without tau_c in the values nothing is moved."""
+    lib = FeatureLibrary()
+    xr = (0.004, 0.02)
+    values = _stretch_values(lib, 0.1, 0.4, 0.0, 1.0)  # +0.4 N everywhere: 0.4 N less friction
+    got = recentred(lib, values, "load_friction", xr, (0.0, 100.0), lower=1e-4)
+    assert got["f_c"] == pytest.approx(1e-4)
+    assert got["load_friction0"] != values["load_friction0"]
+    for group in ("load_static", "shaft_friction"):
+        assert recentred(lib, values, group, xr, (0.0, 100.0)) == values
 
 
 @pytest.mark.parametrize("x_range", [(0.004, 0.02), (0.01, 0.0103)])

@@ -23,7 +23,7 @@ from identification._filters import noise_std
 from identification._fit import initial_point
 from identification._report import _summary
 from identification._stage import _moved
-from identification._thresholds import ACCEPT_REL, HIDDEN_NRMSE, REFIT_TOP, SECOND_REL
+from identification._thresholds import ACCEPT_REL, CORRECTION_REL, HIDDEN_NRMSE, REFIT_TOP, SECOND_REL
 from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -193,11 +193,14 @@ def test_a_validation_span_where_the_load_hardly_moves_is_said_so():
     assert w in report["summary"]
 
 
+STICKY = dict(hidden=StickySpot(lo=0.006, hi=0.012), hidden_weights=(0.7,), hidden_info={"kind": "sticky", "f": 0.7})
+
+
 def test_off_catalogue_mismatch_is_located_and_corrected():
-    spot = StickySpot(lo=0.006, hi=0.012)
-    report, truth = _diagnose(
-        "sticky", seed=13, hidden=spot, hidden_weights=(0.7,), hidden_info={"kind": "sticky", "f": 0.7}
-    )
+    # seed 5: the validation span crosses the stretch as the training span does
+    # (moving inside it 17 % and 20 % of the time)
+    spot = STICKY["hidden"]
+    report, truth = _diagnose("sticky", seed=5, **STICKY)
     m = report["mismatch"][0]
     assert m["channel"] == "f"
     corr = report["correction"]
@@ -206,8 +209,13 @@ def test_off_catalogue_mismatch_is_located_and_corrected():
     assert friction is not None, corr["description"]
     lo, hi = friction["region"]["x"]
     assert lo < 0.012 and hi > 0.006  # where it acts overlaps the sticky stretch
+    assert friction["peak"] == pytest.approx(0.7, rel=0.15)
     assert "guide" in " ".join(corr["mechanism"])
     assert report["final"]["val_loss"] < 0.7 * report["baseline"]["val_loss"]
+    # the final model is the corrected one, its guide friction that outside the
+    # stretch (the profile's constant moved into f_c: `recentred`)
+    assert report["final"]["val_loss"] == corr["val_loss"]
+    assert report["final"]["params"]["f_c"] == pytest.approx(truth["truth"]["values"]["f_c"], rel=0.05)
     _check_reference(report)
     # the true model with the stretch in it (the benchmark's off-catalogue
     # oracle): at weight zero it is the plain true model (to the integrator's
@@ -219,21 +227,41 @@ def test_off_catalogue_mismatch_is_located_and_corrected():
     assert validation_loss(log, tv, hidden=(spot, (0.7,)))["val_loss"] < 0.97 * plain
 
 
+def test_a_sticky_stretch_the_validation_span_never_reaches_is_described_but_not_credited():
+    """Seed 13: the training span crosses the stretch, the validation span stays
+    below it (0.4-5.2 mm). The correction finds the stretch; over the catalogue
+    model at the correction's parameters, weights zeroed (its guide friction
+    the friction outside the stretch), it gains nothing where it is judged, so
+    it is not accepted, and the summary says where it acts and why the
+    validation cannot confirm it."""
+    report, truth = _diagnose("sticky, not validated", seed=13, **STICKY)
+    corr = report["correction"]
+    assert not corr["accepted"] and corr["improvement"] <= CORRECTION_REL
+    ref = corr["reference"]
+    assert ref["adopted"] and ref["source"] == "correction fit, weights zeroed", ref
+    assert report["final"]["params"]["f_c"] == pytest.approx(truth["truth"]["values"]["f_c"], rel=0.1)
+    assert "extra friction on the load" in report["summary"]
+    assert "the validation span does not go there" in report["summary"]
+    # and the improvement is the final fit's, over the baseline's catalogue model
+    assert report["final"]["val_loss"] == pytest.approx(ref["val_loss"], rel=1e-12)
+
+
 def test_an_asymmetry_beside_a_sticky_stretch_is_tested_under_the_correction_and_kept():
     """Guide friction 0.5 N up, 0.1 N down, and a 0.7 N sticky stretch: the
     asymmetry is named, the load's friction correction takes the stretch, and
     the asymmetry, which that profile (odd in the velocity) cannot represent,
-    is tested for withdrawal and kept, at its size."""
+    is tested for withdrawal and kept, at its size: both frictions, not only
+    their difference (the profile's constant is moved into f_c)."""
     values = effects_from_public({"asymmetric_friction": CASES["asymmetric_friction"]})
-    hidden = dict(hidden=StickySpot(lo=0.006, hi=0.012), hidden_weights=(0.7,), hidden_info={"kind": "sticky"})
-    report, _ = _diagnose("asymmetry and sticky", seed=13, values=values, **hidden)
+    report, _ = _diagnose("asymmetry and sticky", seed=5, values=values, **STICKY)
     corr = report["correction"]
     assert corr["accepted"] and list(corr["groups"]) == ["load_friction"], corr["description"]
     assert report["final"]["effects"] == ["asymmetric_friction"], report["summary"]
     found = next(f for f in report["findings"] if f["accepted"])
     assert found.get("gain_over_correction", -1.0) > SECOND_REL, "tested for withdrawal and kept"
     final = report["final"]["params"]
-    assert final["f_up"] - final["f_down"] == pytest.approx(0.4, rel=0.1)
+    assert final["f_up"] == pytest.approx(0.5, rel=0.05) and final["f_down"] == pytest.approx(0.1, abs=0.03), final
+    assert f"rises against {final['f_up']:.2f} N" in report["summary"]
 
 
 def _check_reference(report):
