@@ -154,9 +154,11 @@ def _fit_correction(
     group = groups[best]
     p2 = eqx.tree_at(lambda q: q.mask, cp.train, jnp.asarray(masks[best]))
     z_best, nu_best = y if refitted and best == k else (zs[best], nu0)
-    z_best = recentre(p2, z_best, group, cp.lib, cp.x_range, cp.theta_range)
-    vals_g[best] = _validation(cp.val, z_best, masks[best])  # the recentred model's own figures
-    gains[best] = _gain(final.val, vals_g[best])
+    moved = recentre(p2, z_best, group, cp.lib, cp.x_range, cp.theta_range)
+    if moved is not z_best:  # the recentred model's own figures
+        z_best = moved
+        vals_g[best] = _validation(cp.val, z_best, masks[best])
+        gains[best] = _gain(final.val, vals_g[best])
     vals2 = {k: float(v_) for k, v_ in values_of(p2, z_best).items()}
     return {
         "val": vals_g[best],
@@ -192,14 +194,15 @@ def recentre(problem: Problem, z, group: str, lib: FeatureLibrary, x_range, thet
     """`z` (a point of `problem`, the correction's) with `group`'s profile
     recentred on its median and the median moved into the constant friction
     beside it (`recentred`), where that parameter is fitted (in `problem.mask`);
-    the model's predictions stay as they were, to the bumps' ripple."""
+    the model's predictions stay as they were, to the bumps' ripple. Returns
+    `z` itself where nothing is moved."""
     name = FOLDS.get(group)
     if name not in problem.free or problem.mask[problem.free.index(name)] == 0:
         return z
     values = {k: float(v) for k, v in values_of(problem, z).items()}
     new = recentred(lib, values, group, x_range, theta_range, T.SPECS[name].lower)
     out = np.array(z)
-    for n in (name, *(w for w in weight_names(lib) if w.rstrip("0123456789") == group)):
+    for n in (name, *(f"{group}{k}" for k in range(lib.size(group)))):
         j = problem.free.index(n)
         out[j] = _to_coord(new[n], problem.coords[j])
     return jnp.asarray(out, jnp.asarray(z).dtype)
