@@ -99,6 +99,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "timing_s": rep["timing_s"],
         "summary": rep["summary"],
         "warnings": rep["warnings"],
+        "baseline_start": rep["statistics"]["baseline_start"],
         "baseline_second_path": rep["statistics"]["baseline_second_path"],
     }
     # the final model's parameters beside the truth's (None: the truth has no
@@ -148,6 +149,12 @@ def oracle(log, truth_doc, kind, base, cfg) -> dict:
         out["mechanism_gain"] = 1 - loss / without
         out["detectable"] = bool(gain > margin and out["mechanism_gain"] > margin)
     return out
+
+
+def _switched(start) -> bool:
+    """The baseline kept the other start's optimum (`statistics.baseline_start`;
+    None: a run from before it was recorded)."""
+    return start is not None and start["kept"] != start["scored_better"]
 
 
 def noise_floor(log, clean, span) -> float:
@@ -351,6 +358,8 @@ def summarise(cases, ss, args, wall, complete):
         "confusion": confusion,
         "per_effect": per_effect,
         "false_acceptance_controls": float(np.mean([_accepted_any(c) for c in controls])) if controls else None,
+        # logs whose baseline kept the optimum of the start that explained the data worse
+        "baseline_start_switched": sum(_switched(c.get("baseline_start")) for c in cases),
         # logs whose baseline was fitted again (its training span off from the data's states), and kept
         "baseline_second_path": sum(c.get("baseline_second_path") is not None for c in cases),
         "baseline_second_path_kept": sum(
@@ -468,6 +477,11 @@ def report(results):
         "median_share_of_oracle_detectable",
     ):
         print(f"{k.replace('_', ' ')}: {results[k]}")
+    print(
+        f"baselines that kept the other start's optimum: {results.get('baseline_start_switched')}; "
+        f"fitted again on a second path: {results.get('baseline_second_path')} "
+        f"(kept {results.get('baseline_second_path_kept')})"
+    )
     for label, t in results.get("where_the_time_goes", {}).items():
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f}" for k, v in t["median_stage_s"].items())
         print(

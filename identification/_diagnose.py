@@ -167,12 +167,22 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
 
     # 1. baseline on the training span
     say(f"diagnose: baseline fit on the first {100 * train_fraction:.0f} % ({n_train * dt:.1f} s)")
-    base = fit(models, datas, free, values0, opts, [(0, n_train)], label="baseline", mask=mask0, columns=cols)
+    # From both starts: on a log whose load channels lag (27.5 ms), the
+    # equation-error estimates, which read the lag as a soft string (k_s 4082
+    # N/m, true 44226), led to a basin the delay's fit never left.
+    base_opts = dataclasses.replace(opts, every_start=True)
+    base = fit(models, datas, free, values0, base_opts, [(0, n_train)], label="baseline", mask=mask0, columns=cols)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
+    starts = ("given", "equation error")  # FitResult.start's candidates, in order
+    start_kept = {
+        "kept": base.start["chosen"],
+        "scored_better": starts[int(np.argmin(base.start["scores"]))],
+        "nll": base.start.get("nll"),
+    }
     ahead.wait("outputs")
     t_check = time.perf_counter()
     base, second_path = unhidden(
-        base, models, datas, free, values0, opts, [(0, n_train)], say, "baseline", mask=mask0, columns=cols
+        base, models, datas, free, values0, base_opts, [(0, n_train)], say, "baseline", mask=mask0, columns=cols
     )
     timing["baseline_check_s"] = time.perf_counter() - t_check
     train, st_t, val, st_v = _problems(models, datas, free, base.values, opts, n_train, n, mask0, base.sigma, cols)
@@ -393,6 +403,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         "structure_z_final": strongest,
         "strongest_final_pattern": left_patterns[0].where + f" ({left_patterns[0].channel})" if left_patterns else None,
         "best_gain": max(gains.values()),
+        "baseline_start": start_kept,
         "baseline_second_path": second_path,
         "correction_gain": correction["gain"] if correction is not None else None,
         "thresholds": {

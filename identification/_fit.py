@@ -34,6 +34,11 @@ from ._window_qr import WindowQR
 DIVERGED = 1e3  # residual (in noise standard deviations) of a non-finite output
 CHUNK = 5  # optimiser steps per compiled call
 WARMUP_STEPS = 10  # with `FitModel.hold_first` held, before everything is free
+# `profile_nll` per scored sample by which another start's optimum must beat the
+# first's (0.1 % in the noise levels) to be kept over it: on an effect-free
+# calibration log two optima 9e-6 apart left residual patterns at |z| 2.1 and
+# 5.4; on blind run 31's case 9 the nominal start's was 0.064 likelier.
+START_TIE = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +53,10 @@ class FitOptions:
     rtol: float = 1e-4
     atol: float = 1e-4
     equation_error_start: bool = True
+    # descend from the given start and from the equation-error estimates both,
+    # keeping the likelier optimum (`profile_nll`, by START_TIE over the one
+    # whose start explains the data better); else from that one only
+    every_start: bool = False
     reweight: bool = True
     # hold `FitModel.hold_first` through the first pass too, freeing them only
     # under the reweighted noise levels (a second path into the optimum)
@@ -454,6 +463,57 @@ def initial_point(problem: Problem, values: dict[str, float]):
     return z, nu
 
 
+def _descend(models, problem: Problem, free, y, sigma, quanta, options: FitOptions, label, t0, win, hold_first: bool):
+    """The fit from `y`: a warm-up with `FitModel.hold_first` held (where
+    `hold_first`), then one pass, or two with the noise levels reweighted
+    between them (`quanta` (logs, C) bounds them below). Returns (problem, y,
+    sigma, loss, steps, converged)."""
+    passes = 2 if options.reweight else 1
+    total_steps = 0
+    hold = models[0].hold_first() if hold_first else ()
+    warm = problem
+    if any(n in free for n in hold):
+        # Warm-up with these held at their start: fitted together from a poor
+        # start, the guide friction and the string's stiffness can lock the load
+        # in place (f_c ~ 10 N, k_s a tenth of the truth) before the motor's
+        # constants have moved, a basin the fit does not leave.
+        start = values_of(problem, y[0])  # held where the chosen start has them
+        fixed = {**problem.fixed, **{n: start[n] for n in hold if n in free}}
+        mask = problem.mask * jnp.asarray([n not in hold for n in free], problem.mask.dtype)
+        warm = eqx.tree_at(lambda p: (p.mask, p.fixed), problem, (mask, fixed))
+        progress = Progress(f"{label} warm-up", WARMUP_STEPS, options.progress)
+        y, ssq, steps, _ = _minimise(warm, y, dataclasses.replace(options, max_steps=WARMUP_STEPS), progress)
+        total_steps += steps
+        progress.close(f"{progress.label}: loss {float(ssq) / win.scored:.4g} after {steps} steps")
+    for k in range(passes):
+        progress = Progress(label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress)
+        held = options.hold_until_reweighted and k + 1 < passes and warm is not problem
+        y, ssq, steps, ok = _minimise(warm if held else problem, y, options, progress)
+        total_steps += steps
+        loss = float(ssq) / win.scored
+        progress.close(f"{progress.label}: loss {loss:.4g} after {steps} steps ({time.perf_counter() - t0:.1f} s)")
+        if k + 1 < passes:
+            # Noise levels by maximum likelihood: each log's channel scaled to the
+            # RMS of its residuals (not below its quantisation noise), then refit.
+            problem, sigma = reweight(problem, y, win.log, sigma, quanta)
+    return problem, y, sigma, loss, total_steps, ok
+
+
+def profile_nll(problem: Problem, y, window_log, sigma, quanta) -> float:
+    """The negative log-likelihood per scored sample at `y` with each log's
+    channel noise at its maximum-likelihood level (up to a constant):
+    sum over logs k, channels c of n_kc log sigma*_kc, over sum n_kc;
+    `window_log` (W,) each window's log, `sigma` and `quanta` as `reweight`'s."""
+    _, best = reweight(problem, y, window_log, sigma, quanta)
+    scored = np.asarray(problem.weight) > 0
+    n = np.stack([scored[window_log == k].sum(axis=(0, 1)) for k in range(best.shape[0])])
+    return float(np.sum(n * np.log(best)) / np.sum(n))
+
+
+def _finite(v) -> bool:
+    return v is not None and math.isfinite(v)
+
+
 def fit(
     models: list[FitModel],
     datas: list[LogData],
@@ -491,40 +551,27 @@ def fit(
         if guess:
             candidates.append({**values, **guess})
     # Start from whichever candidate explains the data better (the given start
-    # or the equation-error estimates).
+    # or the equation-error estimates); with `every_start`, descend from each.
     scores = [float(_sum_squares(problem, initial_point(problem, c))) for c in candidates]
     scores = [s if np.isfinite(s) else np.inf for s in scores]
-    best = candidates[int(np.argmin(scores))]
-    y = initial_point(problem, best) if y0 is None else y0
-    sigma = np.stack([d.sigma for d in datas])  # (logs, C)
-    passes = 2 if options.reweight else 1
-    total_steps = 0
-    hold = models[0].hold_first() if y0 is None else ()
-    if any(n in free for n in hold):
-        # Warm-up with these held at their start: fitted together from a poor
-        # start, the guide friction and the string's stiffness can lock the load
-        # in place (f_c ~ 10 N, k_s a tenth of the truth) before the motor's
-        # constants have moved, a basin the fit does not leave.
-        start = values_of(problem, y[0])  # held where the chosen start has them
-        fixed = {**problem.fixed, **{n: start[n] for n in hold if n in free}}
-        mask = problem.mask * jnp.asarray([n not in hold for n in free], problem.mask.dtype)
-        warm = eqx.tree_at(lambda p: (p.mask, p.fixed), problem, (mask, fixed))
-        progress = Progress(f"{label} warm-up", WARMUP_STEPS, options.progress)
-        y, ssq, steps, _ = _minimise(warm, y, dataclasses.replace(options, max_steps=WARMUP_STEPS), progress)
-        total_steps += steps
-        progress.close(f"{progress.label}: loss {float(ssq) / win.scored:.4g} after {steps} steps")
-    for k in range(passes):
-        progress = Progress(label if passes == 1 else f"{label} {k + 1}/{passes}", options.max_steps, options.progress)
-        held = options.hold_until_reweighted and k + 1 < passes and any(n in free for n in hold)
-        y, ssq, steps, ok = _minimise(warm if held else problem, y, options, progress)
-        total_steps += steps
-        loss = float(ssq) / win.scored
-        progress.close(f"{progress.label}: loss {loss:.4g} after {steps} steps ({time.perf_counter() - t0:.1f} s)")
-        if k + 1 < passes:
-            # Noise levels by maximum likelihood: each log's channel scaled to the
-            # RMS of its residuals (not below its quantisation noise), then refit.
-            problem, sigma = reweight(problem, y, win.log, sigma, np.stack([d.quanta for d in datas]))
-    steps = total_steps
+    order = [int(i) for i in np.argsort(scores, kind="stable")]
+    if y0 is not None or not options.every_start:
+        order = order[:1]
+    sigma0 = np.stack([d.sigma for d in datas])  # (logs, C)
+    quanta = np.stack([d.quanta for d in datas])
+    tried = []
+    for j in order:
+        y = initial_point(problem, candidates[j]) if y0 is None else y0
+        lab = label if len(order) == 1 else f"{label} from the {('given start', 'equation-error estimates')[j]}"
+        run = _descend(models, problem, free, y, sigma0, quanta, options, lab, t0, win, y0 is None)
+        nll = profile_nll(run[0], run[1], win.log, run[2], quanta) if len(order) > 1 else None
+        tried.append((nll, j, run))
+    kept = tried[0]
+    for t in tried[1:]:
+        if _finite(t[0]) and not kept[0] - t[0] <= START_TIE:  # NaN: the first not finite
+            kept = t
+    _, j, (problem, y, sigma, loss, steps, ok) = kept
+    best = candidates[j]
     vals = values_of(problem, y[0])
     _, per_log = simulate_windows(problem, y[0], y[1])
     out = {k: float(v) for k, v in vals.items()}
@@ -543,5 +590,10 @@ def fit(
         per_log=per_log_vals,
         windows=win,
         sigma=sigma,
-        start={"chosen": "equation error" if best is not values else "given", "scores": scores, "values": best},
+        start={
+            "chosen": "equation error" if best is not values else "given",
+            "scores": scores,
+            "values": best,
+            **({"nll": {("given", "equation error")[t[1]]: t[0] for t in tried}} if len(tried) > 1 else {}),
+        },
     )

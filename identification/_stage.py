@@ -21,7 +21,7 @@ from ._fit import (
     build_problem,
     fit,
     predict,
-    reweight,
+    profile_nll,
     simulate_windows,
     values_of,
 )
@@ -173,14 +173,8 @@ def _refit(models, datas, free, values: dict, effects, train: Problem, val: Prob
 
 
 def _profile_nll(res, datas) -> float:
-    """The fit's negative log-likelihood per scored sample with each log's
-    channel noise at its maximum-likelihood level (up to a constant):
-    sum over logs k, channels c of n_kc log sigma*_kc, over sum n_kc."""
-    quanta = np.stack([d.quanta for d in datas])
-    _, best = reweight(res.problem, res.solution, res.windows.log, res.sigma, quanta)
-    scored = np.asarray(res.problem.weight) > 0
-    n = np.stack([scored[res.windows.log == k].sum(axis=(0, 1)) for k in range(best.shape[0])])
-    return float(np.sum(n * np.log(best)) / np.sum(n))
+    """`profile_nll` at a fit's result."""
+    return profile_nll(res.problem, res.solution, res.windows.log, res.sigma, np.stack([d.quanta for d in datas]))
 
 
 def _gain(before: dict, after: dict) -> float:

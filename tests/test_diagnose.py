@@ -20,7 +20,7 @@ from identification import _data
 from identification._candidates import score_problem
 from identification._diagnose import diagnose_log, validation_loss
 from identification._filters import noise_std
-from identification._fit import initial_point
+from identification._fit import START_TIE, initial_point
 from identification._report import _summary
 from identification._stage import _moved
 from identification._thresholds import ACCEPT_REL, CORRECTION_REL, HIDDEN_NRMSE, REFIT_TOP, SECOND_REL
@@ -175,6 +175,18 @@ def test_control_accepts_nothing():
     assert "correction" not in report["final"]
     assert "No missing physics" in report["summary"] or "No catalogue effect" in report["summary"]
     assert not any("hardly moves" in w for w in report["warnings"])  # the multisine moves the load
+
+
+@pytest.mark.parametrize("name", ["control", "sensor_delay"])
+def test_the_baseline_keeps_the_other_starts_optimum_only_past_the_tie(name):
+    """Both starts descended (`statistics.baseline_start`): the one that
+    explained the data better keeps its optimum unless the other's is likelier
+    by more than START_TIE."""
+    cfg = {"seed": 12} if name == "control" else {"seed": 11, "values": effects_from_public({name: CASES[name]})}
+    start = _diagnose(name, **cfg)[0]["statistics"]["baseline_start"]
+    nll, first = start["nll"], start["scored_better"]
+    (other,) = set(nll) - {first}
+    assert start["kept"] == (other if nll[other] < nll[first] - START_TIE else first)
 
 
 def test_a_validation_span_where_the_load_hardly_moves_is_said_so():

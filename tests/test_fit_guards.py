@@ -1,5 +1,6 @@
 """Guards that keep a fit where its integrator and its start are valid: the
-string-mode barrier, the bounds on equation-error starts, the warm-up."""
+string-mode barrier, the bounds on equation-error starts, the warm-up, the
+descent from every start."""
 
 import dataclasses
 
@@ -7,8 +8,19 @@ import jax
 import numpy as np
 import pytest
 
-from identification._fit import DEFAULT_OPTIONS, build_problem, fit, initial_point, residuals, reweight
+import identification._fit as F
+from identification._fit import (
+    DEFAULT_OPTIONS,
+    START_TIE,
+    build_problem,
+    fit,
+    initial_point,
+    profile_nll,
+    residuals,
+    reweight,
+)
 from identification._fitlogs import BASELINE_FREE, models_for, start_values
+from identification._stage import _mask, catalogue_models
 from identification._tsa import PENALTY_WEIGHT, STRING_OMEGA_H, TSAFitModel, stiffness_warning
 from tsa_jax import RigConfig
 from tsa_jax.synth import SynthConfig, generate
@@ -83,8 +95,6 @@ def test_equation_error_start_outside_the_bounds_is_dropped(short_log, monkeypat
 def test_warm_up_holds_the_string_and_guide(short_log, monkeypatch):
     """The first WARMUP_STEPS run with k_s, c_s, f_c, c_v at their start: seen
     through the masks the LM is given."""
-    import identification._fit as F
-
     seen = []
     real = F._minimise
 
@@ -127,3 +137,66 @@ def test_reweight_scales_each_channel_by_its_residual_rms_above_the_quantisation
     for c in range(C):
         np.testing.assert_allclose(np.asarray(new_prob.weight)[..., c][scored[..., c]], 1 / want[c], rtol=1e-12)
     assert not np.any(np.asarray(new_prob.weight)[~scored])
+
+
+def test_every_start_keeps_the_likelier_descent(short_log, monkeypatch):
+    """`every_start` descends from the given start and from the equation-error
+    estimates (here a soft string on a stuck load, as a lag reads); each descent
+    is the fit from that start alone, and the other start's optimum is kept only
+    where it is likelier by more than START_TIE."""
+    models, datas = models_for([short_log])
+    values = start_values([short_log])
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    guess = {"k_s": 4e3, "f_c": 2.0}
+    monkeypatch.setattr(TSAFitModel, "initial_guess", lambda self, d, v: dict(guess))
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False, max_steps=10)
+    both = fit(models, datas, free, values, dataclasses.replace(opts, every_start=True))
+    alone = {
+        "given": fit(models, datas, free, values, dataclasses.replace(opts, equation_error_start=False)),
+        "equation error": fit(models, datas, free, {**values, **guess}, opts),
+    }
+    nll = both.start["nll"]
+    quanta = np.stack([d.quanta for d in datas])
+    for name, res in alone.items():
+        assert nll[name] == pytest.approx(profile_nll(res.problem, res.solution, res.windows.log, res.sigma, quanta))
+    first, other = sorted(alone, key=lambda n: both.start["scores"][n != "given"])
+    kept = other if nll[other] < nll[first] - START_TIE else first
+    assert both.start["chosen"] == kept
+    np.testing.assert_allclose(np.asarray(both.solution[0]), np.asarray(alone[kept].solution[0]), rtol=1e-9)
+    # the tie, through the likelihoods the descents are given
+    for lead, want in ((0.5 * START_TIE, first), (2.0 * START_TIE, other)):
+        calls = iter((0.0, -lead))
+        monkeypatch.setattr(F, "profile_nll", lambda *a, calls=calls: next(calls))
+        assert fit(models, datas, free, values, dataclasses.replace(opts, every_start=True)).start["chosen"] == want
+    # without it, one descent: no likelihoods to compare
+    assert "nll" not in fit(models, datas, free, values, opts).start
+
+
+def test_a_lag_read_as_a_soft_string_does_not_choose_the_baseline():
+    """Blind run 31's case 9 (a 27.5 ms lag on the load's channels): the
+    equation-error estimates read the lag as a soft string and, as the start
+    that explains the data better, led the baseline into a basin (k_s 4082 N/m,
+    true 44226) from which the delay's fit found 19.5 ms. Descended from both,
+    the given start's optimum is the likelier, and the delay's fit from it
+    finds the lag and the string."""
+    truth = {
+        "R": 10.182533201180876, "K_t": 0.13326573900868652, "K_b": 0.06713820506377963,
+        "J": 0.00035612843309873937, "b": 0.0002430261507876721, "r": 0.0008566461404245008,
+        "k_s": 44225.627783201264, "c_s": 9.293563888886615, "f_c": 0.3856130366359558,
+        "c_v": 3.958676853401038, "d": 0.02750624087734529,
+    }  # fmt: skip
+    rig = RigConfig(
+        load_mass_kg=1.1514094987526928, spring_k_n_per_m=1696.8294317588766, spring_free_x_m=-0.01446277311206692
+    )
+    log, _ = generate(SynthConfig(rig=rig, values=truth, duration_s=60.0, seed=1221622251, noise_seed=799401693))
+    models, datas, values0, free = catalogue_models(log)
+    span = [(0, int(round(0.7 * len(log))))]
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
+    base = fit(models, datas, free, values0, dataclasses.replace(opts, every_start=True), span, mask=_mask(free))
+    scores, nll = base.start["scores"], base.start["nll"]
+    assert scores[1] < scores[0]  # by its start alone, the equation-error estimate is taken
+    assert nll["given"] < nll["equation error"] and base.start["chosen"] == "given"
+    delay = fit(models, datas, free, {**base.values, "d": 0.02}, opts, span, mask=_mask(free, ("sensor_delay",)))
+    assert delay.values["d"] == pytest.approx(truth["d"], rel=0.03)
+    assert delay.values["k_s"] == pytest.approx(truth["k_s"], rel=0.2)
+    assert delay.values["K_t"] == pytest.approx(truth["K_t"], rel=0.03)
