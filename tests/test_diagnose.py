@@ -98,21 +98,33 @@ def test_each_catalogue_effect_is_named(effect):
         assert report["mismatch"], "the mismatch is located"
 
 
-def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again():
-    """The motor-Coulomb case: its first baseline holds the load in place with
-    5 N of guide friction (true 0.3), which the training windows' corrections
-    hide (training loss 0.870 against 0.871 at the true optimum); predicted from
+def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again(monkeypatch):
+    """The motor-Coulomb case, its baseline descended from the start that
+    explains the data better alone (as every baseline was before it descended
+    from both): that baseline holds the load in place with 5 N of guide
+    friction (true 0.3), which the training windows' corrections hide
+    (training loss 0.870 against 0.871 at the true optimum); predicted from
     the data's states the training force is 42 % of its spread off. Fitted
     along the second path it is 2 %, and that baseline is kept."""
-    report, truth = _diagnose(
-        "motor_coulomb", seed=11, values=effects_from_public({"motor_coulomb": CASES["motor_coulomb"]})
+    real = D.fit
+    one = lambda m, d, free, start, options, *a, **kw: real(  # noqa: E731
+        m, d, free, start, dataclasses.replace(options, every_start=False), *a, **kw
     )
+    values = effects_from_public({"motor_coulomb": CASES["motor_coulomb"]})
+    with monkeypatch.context() as m:
+        m.setattr(D, "fit", one)
+        report, truth = _diagnose("motor_coulomb, one start", seed=11, values=values)
     done = report["statistics"]["baseline_second_path"]
     assert done["channel"] == "f" and done["train_nrmse"]["f"] > HIDDEN_NRMSE
     assert done["train_nrmse_second_path"]["f"] < 0.05 and done["kept"] == "second path"
     assert report["baseline"]["params"]["f_c"] == pytest.approx(truth["params"]["f_c"], rel=0.1)
     assert report["baseline"]["val_nrmse"]["f"] < 0.1
     assert not any("wrong optimum" in w for w in report["warnings"])
+    # descended from both, the baseline is there at once
+    both, _ = _diagnose("motor_coulomb", seed=11, values=values)
+    assert both["statistics"]["baseline_second_path"] is None
+    assert both["baseline"]["params"]["f_c"] == pytest.approx(truth["params"]["f_c"], rel=0.1)
+    assert both["baseline"]["val_nrmse"]["f"] < 0.1
 
 
 def test_a_small_dead_band_whose_screening_stays_negligible_is_refitted_and_named(monkeypatch):
