@@ -129,13 +129,29 @@ def _candidate_label(f, second) -> str:
     return f["effect"]
 
 
+_AXES = {
+    "load_static": "force on the load, up",
+    "load_friction": "extra friction on the load",
+    "shaft_static": "torque on the shaft, twisting",
+    "shaft_friction": "extra friction in the drive",
+}
+
+
+def _drawn_scale(group: str, unit: str) -> float:
+    """The factor from a correction group's profile to the curve drawn, in N or
+    mN m: a friction profile enters the balance as +b tanh(speed / eps), beside
+    -f_c tanh(...), so it is drawn negated, as the friction it adds."""
+    k = 1.0 if unit == "N" else 1e3
+    return -k if group.endswith("friction") else k
+
+
 def plot_correction(directory, correction) -> Path:
     directory = Path(directory)
     groups = correction["groups"]
     fig, axes = plt.subplots(len(groups), 1, figsize=(8, 2.8 * len(groups)), squeeze=False)
     for ax, (g, d) in zip(axes[:, 0], groups.items(), strict=True):
         k, unit = (1e3, "mm") if d["variable"] == "x" else (1.0, "rad")
-        kv, uv = (1.0, "N") if d["unit"] == "N" else (1e3, "mN m")
+        kv, uv = _drawn_scale(g, d["unit"]), "N" if d["unit"] == "N" else "mN m"
         ax.plot(d["grid"] * k, d["profile"] * kv, color="C4", label="fitted correction")
         ax.axhline(0, color="k", lw=0.5)
         if d["active_range"] is not None:
@@ -150,7 +166,7 @@ def plot_correction(directory, correction) -> Path:
             )
         ax.legend(loc="best", fontsize=8)
         ax.set_xlabel(f"{d['variable']} [{unit}]")
-        ax.set_ylabel(f"{g} [{uv}]")
+        ax.set_ylabel(f"{_AXES[g]} [{uv}]")
     fig.suptitle("learned correction inside the physics (force on the load / torque on the shaft)")
     fig.tight_layout()
     path = directory / "correction.png"

@@ -105,7 +105,12 @@ def correction_summary(corr: dict) -> tuple[str, dict]:
         }
         if "knee" in d:  # a ramp: where it sets in, which way, and how steeply
             out[g]["ramp"] = {k: d[k] for k in ("knee", "side", "slope", "r2")}
-        if g == "load_friction":
+        # A friction profile enters as +b tanh(speed / eps) beside -f_c tanh(...):
+        # negative where it adds friction, positive where the motion is freer.
+        if g == "load_friction" and d["sign"] > 0:
+            parts.append(f"less friction on the load, by up to {size}, for {region} than elsewhere")
+            mech.append(f"a guide smoother for {region} than over the rest of the stroke")
+        elif g == "load_friction":
             parts.append(f"extra friction on the load of up to {size} for {region}, opposing the motion")
             mech.append(f"a rough or sticky stretch of the guide ({region})")
         elif g == "load_static":
@@ -128,6 +133,9 @@ def correction_summary(corr: dict) -> tuple[str, dict]:
                     if way == "down"
                     else "a support or magnet lifting the load" + f" ({region})"
                 )
+        elif g == "shaft_friction" and d["sign"] > 0:
+            parts.append(f"less friction torque in the drive, by up to {size}, for {region} than elsewhere")
+            mech.append(f"the drive running freer for {region} than over the rest of the twist")
         elif g == "shaft_friction":
             parts.append(f"extra friction torque in the drive of up to {size} for {region}")
             mech.append(f"the strands rubbing or a tight spot in the drive ({region})")

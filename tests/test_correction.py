@@ -55,6 +55,35 @@ def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
     assert mpimg.imread(path).shape[:2] == (int(2.8 * 110), 8 * 110)
 
 
+def test_the_correction_plot_draws_friction_as_the_friction_it_adds(tmp_path, monkeypatch):
+    """A friction profile enters the balance as +b tanh(speed / eps), so a
+    sticky stretch's is negative; drawn, it is the friction added, positive
+    (0.7 N on the load, 2 mN m in the drive). A static force is drawn as it
+    acts, up."""
+    import identification._plots_diagnose as P
+
+    figs = []
+    monkeypatch.setattr(P.plt, "close", figs.append)
+    inside = (X > 0.01) & (X < 0.016)
+    theta = np.linspace(0.0, 200.0, 200)
+    groups = {
+        "load_friction": {"grid": X, "profile": -0.7 * inside, "variable": "x", "unit": "N"},
+        "shaft_friction": {"grid": theta, "profile": -2e-3 * (theta > 100), "variable": "theta", "unit": "N m"},
+        "load_static": {"grid": X, "profile": 0.3 * inside, "variable": "x", "unit": "N"},
+    }
+    for d in groups.values():
+        d["active_range"] = None
+    P.plot_correction(tmp_path, {"groups": groups})
+    (fig,) = figs
+    ax_f, ax_t, ax_s = fig.axes
+    np.testing.assert_allclose(ax_f.lines[0].get_ydata(), 0.7 * inside)
+    np.testing.assert_allclose(ax_t.lines[0].get_ydata(), 2.0 * (theta > 100))
+    np.testing.assert_allclose(ax_s.lines[0].get_ydata(), 0.3 * inside)
+    assert ax_f.get_ylabel() == "extra friction on the load [N]"
+    assert ax_t.get_ylabel() == "extra friction in the drive [mN m]"
+    assert ax_s.get_ylabel() == "force on the load, up [N]"
+
+
 def _weights(lib, values):
     """`w` in the library's order from named values (weights not named: 0)."""
     return jnp.asarray([values.get(name, 0.0) for name in lib.names()])
