@@ -173,10 +173,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     base_opts = dataclasses.replace(opts, every_start=True)
     base = fit(models, datas, free, values0, base_opts, [(0, n_train)], label="baseline", mask=mask0, columns=cols)
     timing["baseline_fit_s"] = time.perf_counter() - t_start
-    starts = ("given", "equation error")  # FitResult.start's candidates, in order
     start_kept = {
         "kept": base.start["chosen"],
-        "scored_better": starts[int(np.argmin(base.start["scores"]))],
+        "scored_better": base.start["scored_better"],
         "nll": base.start.get("nll"),
     }
     ahead.wait("outputs")

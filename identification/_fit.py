@@ -39,6 +39,7 @@ WARMUP_STEPS = 10  # with `FitModel.hold_first` held, before everything is free
 # calibration log two optima 9e-6 apart left residual patterns at |z| 2.1 and
 # 5.4; on blind run 31's case 9 the nominal start's was 0.064 likelier.
 START_TIE = 1e-3
+START_NAMES = ("given", "equation error")  # `fit`'s start candidates, in order
 
 
 @dataclasses.dataclass(frozen=True)
@@ -571,7 +572,6 @@ def fit(
         if _finite(t[0]) and not kept[0] - t[0] <= START_TIE:  # NaN: the first not finite
             kept = t
     _, j, (problem, y, sigma, loss, steps, ok) = kept
-    best = candidates[j]
     vals = values_of(problem, y[0])
     _, per_log = simulate_windows(problem, y[0], y[1])
     out = {k: float(v) for k, v in vals.items()}
@@ -591,9 +591,10 @@ def fit(
         windows=win,
         sigma=sigma,
         start={
-            "chosen": "equation error" if best is not values else "given",
+            "chosen": START_NAMES[j],
+            "scored_better": START_NAMES[order[0]],
             "scores": scores,
-            "values": best,
-            **({"nll": {("given", "equation error")[t[1]]: t[0] for t in tried}} if len(tried) > 1 else {}),
+            "values": candidates[j],
+            **({"nll": {START_NAMES[t[1]]: t[0] for t in tried}} if len(tried) > 1 else {}),
         },
     )
