@@ -47,7 +47,7 @@ class Stage:
     # objective `y` solves; None: the training problem's (the baseline's)
     sigma: np.ndarray | None = None
     # a full refit's training loss (its likelihood with the noise levels
-    # profiled out, `_profile_nll`): refits of the same effects from different
+    # profiled out, `profile_nll`): refits of the same effects from different
     # starts compare on it; None: not refitted
     train_loss: float | None = None
 
@@ -169,12 +169,8 @@ def _refit(models, datas, free, values: dict, effects, train: Problem, val: Prob
     # the log's noise estimates, then the refit's own residuals (maximum
     # likelihood); starts compare on the likelihood with the noise profiled out
     st = _stage(effects, train, val, mask, res.solution[0], res.solution[1])
-    return dataclasses.replace(st, sigma=res.sigma, train_loss=_profile_nll(res, datas))
-
-
-def _profile_nll(res, datas) -> float:
-    """`profile_nll` at a fit's result."""
-    return profile_nll(res.problem, res.solution, res.windows.log, res.sigma, np.stack([d.quanta for d in datas]))
+    nll = profile_nll(res.problem, res.solution, res.windows.log, res.sigma, np.stack([d.quanta for d in datas]))
+    return dataclasses.replace(st, sigma=res.sigma, train_loss=nll)
 
 
 def _gain(before: dict, after: dict) -> float:
