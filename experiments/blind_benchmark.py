@@ -13,7 +13,8 @@ cable that pulls the load down above some height). `diagnose` sees only the
 log. Reported: the confusion matrix, top-1 accuracy per effect at moderate sizes
 (upper two thirds of the log range), false acceptance on controls, the median
 validation-loss reduction when an effect is present, the detection limit per
-effect (smallest size from which every larger one was named), and for the
+effect (smallest size from which every larger one was named), how often one
+effect was named with a rival it does not beat by the acceptance margin, and for the
 off-catalogue cases whether the mismatch was located (channel, region; how
 far the correction's region sets in from a cable's knee, and its overlap with a
 sticky stretch) and improved >= 30 % by the learned correction, beside what
@@ -101,6 +102,8 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "warnings": rep["warnings"],
         "baseline_start": rep["statistics"]["baseline_start"],
         "baseline_second_path": rep["statistics"]["baseline_second_path"],
+        # the one effect named against the other refitted leader (None: no such rival)
+        "rival": next((f["rival"] for f in rep["findings"] if f["accepted"] and "rival" in f), None),
     }
     # the final model's parameters beside the truth's (None: the truth has no
     # such parameter, an effect named that is not there)
@@ -365,6 +368,10 @@ def summarise(cases, ss, args, wall, complete):
         "baseline_second_path_kept": sum(
             (c.get("baseline_second_path") or {}).get("kept") == "second path" for c in cases
         ),
+        # one effect named, its rival within the acceptance margin of it: the
+        # report says the log cannot tell them apart; how often the truth is
+        # the one named, and how often the rival
+        "rivals_not_told_apart": _rivals(cases),
         "median_val_loss_reduction_with_effect": _median(with_effect, "reduction"),
         "median_val_loss_reduction_moderate": _median(
             [c for c in with_effect if c["truth"]["fraction"] >= 1 / 3], "reduction"
@@ -449,6 +456,16 @@ def _timing(cases) -> dict:
     return out
 
 
+def _rivals(cases) -> dict:
+    close = [c for c in cases if c.get("rival") and not c["rival"]["told_apart"]]
+    return {
+        "cases": len(close),
+        "truth_named": sum(c["top1"] == c["truth"]["kind"] for c in close),
+        "truth_the_rival": sum(c["rival"]["effect"] == c["truth"]["kind"] for c in close),
+        "told_apart": sum(bool(c.get("rival") and c["rival"]["told_apart"]) for c in cases),
+    }
+
+
 def _median(cases, key):
     vals = [c[key] for c in cases if c.get(key) is not None]
     return float(np.median(vals)) if vals else None
@@ -482,6 +499,13 @@ def report(results):
         f"fitted again on a second path: {results.get('baseline_second_path')} "
         f"(kept {results.get('baseline_second_path_kept')})"
     )
+    r = results.get("rivals_not_told_apart")
+    if r:
+        print(
+            f"one effect named with a rival it beats by more than the acceptance margin: {r['told_apart']}; "
+            f"by less (the report says the log cannot tell them apart): {r['cases']}, of which the truth "
+            f"named {r['truth_named']}, the truth the rival {r['truth_the_rival']}"
+        )
     for label, t in results.get("where_the_time_goes", {}).items():
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f}" for k, v in t["median_stage_s"].items())
         print(

@@ -30,6 +30,12 @@ def parser() -> Parser:
     f.add_argument("--effects", default="", help="comma-separated catalogue effects to include and fit")
     f.add_argument("--window", type=float, default=2.0, help="multiple-shooting window [s] (default 2)")
     f.add_argument("--substeps", type=int, default=5, help="integration substeps per sample (default 5)")
+    f.add_argument(
+        "--every-start",
+        action="store_true",
+        help="descend from the given (or nominal) start and from the equation-error estimates both, and keep "
+        "the likelier optimum, as diagnose's baseline does (about twice the time)",
+    )
     f.add_argument("--quiet", action="store_true", help="no progress bar")
 
     s = sub.add_parser(
@@ -85,7 +91,9 @@ def _fit(args) -> int:
     start = read_params(args.start)["values"] if args.start else None
     if args.window <= 0 or args.substeps < 1:
         raise ValueError("--window and --substeps must be positive")
-    options = FitOptions(window_s=args.window, substeps=args.substeps, progress=not args.quiet)
+    options = FitOptions(
+        window_s=args.window, substeps=args.substeps, progress=not args.quiet, every_start=args.every_start
+    )
     result = fit_logs(logs, free, start, effects, options)
     doc = params_document(result)
     args.output.parent.mkdir(parents=True, exist_ok=True)

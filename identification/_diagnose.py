@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import tsa_jax as T
-from tsa_jax._effects import EFFECTS
+from tsa_jax._effects import EFFECTS, effect_to_public
 
 from . import _locate as L
 from ._ahead import Ahead, schedule
@@ -235,6 +235,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["refit_leaders_s"] = time.perf_counter() - t_refit
     if good:
         accepted = (max(good, key=lambda e: gains[e]),)
+    # the other refitted leader, physical: what the first is measured against
+    rival = next((e for e in leaders if accepted and e != accepted[0] and _moved(singles[(e,)].values, e)), None)
+    named_alone = accepted
     for e in sorted(effects, key=lambda e: -gains[e]):
         findings.append(_finding(e, singles[(e,)], gains[e], scores[e], (e,) == accepted, stages[()]))
     stages.update(singles)
@@ -366,6 +369,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         final = stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5
 
+    if rival is not None and accepted == named_alone:  # not where a pair, a swap or a withdrawal followed
+        _against_rival(findings, accepted[0], rival, singles)
+
     if accepted and not final_corr:
         # the catalogue model is a solution of the training problem: its
         # effects' standard errors (with a correction they live in its problem)
@@ -494,6 +500,28 @@ def _leaders_together(models, datas, free, leaders, singles, base: Stage, train,
     if _physical(best.values, best.effects) and gains[0] > ACCEPT_REL + SECOND_REL and gains[1] > SECOND_REL:
         return best
     return None
+
+
+def _against_rival(findings, named: str, rival: str, singles) -> None:
+    """Record on the finding of the one effect `named` how it compares with
+    `rival`, the other leader refitted alone: `margin` = 1 - L_named / L_rival
+    (validation losses), the gain the named effect has over the rival, and
+    whether it clears ACCEPT_REL, the margin an effect must clear over the
+    baseline; under it this log cannot tell the two apart. At the detection
+    limit two effects can fit a log equally well: blind run 32's 2.9 ms delay
+    (true model 0.91 % better than the baseline) was named a stiffening at
+    +0.88 %, the delay refitted +0.84 %."""
+    a, b = singles[(named,)], singles[(rival,)]
+    margin = _gain(b.val, a.val)
+    f = next(f for f in findings if f["effect"] == named)
+    f["rival"] = {
+        "effect": rival,
+        "params": effect_to_public(rival, b.values),
+        "val_loss": b.val["val_loss"],
+        "improvement": next(g["improvement"] for g in findings if g["effect"] == rival),
+        "margin": margin,
+        "told_apart": bool(margin > ACCEPT_REL),
+    }
 
 
 def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):

@@ -333,6 +333,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
             pm = ", ".join(f"{k} {_fmt(k, p[k])} +- {_fmt(k, v)}" for k, v in se.items() if v is not None)
             said = f"{_capital(words)}{f' ({pm}, one standard error)' if pm else ''}"
             parts.append(f"{said}; {how} cuts the validation error by {cut}." if cut else f"{said}.")
+    parts += [_rival_words(f) for f in findings if f["accepted"] and not (f.get("rival") or {}).get("told_apart", True)]
     if together is not None and not together.get("in_place_of"):
         parts.append("Alone, neither improves the prediction by the margin; together they do.")
     for f in findings:
@@ -390,6 +391,18 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
     parts += [f"Warning: {w}." for w in report["warnings"]]
     return " ".join(parts)
+
+
+def _rival_words(f) -> str:
+    """The named effect's rival, where this log cannot tell them apart."""
+    r = f["rival"]
+    params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in r["params"].items())
+    return (
+        f"{_capital(_NAMED[r['effect']])} ({params}) fits the validation span almost as well "
+        f"({100 * r['improvement']:.3g} % better than the baseline, against {100 * f['improvement']:.3g} %): "
+        f"{_NAMED[f['effect']]} beats it by {100 * r['margin']:.2g} %, under the {100 * ACCEPT_REL:g} % "
+        "an effect must gain, so this log cannot tell the two apart."
+    )
 
 
 def _located_words(m) -> str:

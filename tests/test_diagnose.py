@@ -98,6 +98,52 @@ def test_each_catalogue_effect_is_named(effect):
         assert report["mismatch"], "the mismatch is located"
 
 
+def test_a_named_effect_is_told_apart_from_the_other_refitted_leader():
+    """At these sizes the one effect named beats the other leader, refitted
+    alone and physical, by more than ACCEPT_REL (`rival.margin`, from the two
+    findings' validation losses), and the summary claims no ambiguity."""
+    rivals = []
+    for effect in CASES:
+        report, _ = _diagnose(effect, seed=11, values=effects_from_public({effect: CASES[effect]}))
+        named = [f for f in report["findings"] if f["accepted"]]
+        if len(named) != 1 or "rival" not in named[0]:
+            continue
+        r = named[0]["rival"]
+        other = next(f for f in report["findings"] if f["effect"] == r["effect"])
+        assert other["physical"] and not other["accepted"]
+        assert r["margin"] == pytest.approx(1 - named[0]["val_loss"] / other["val_loss"], rel=1e-12)
+        assert (r["improvement"], r["val_loss"]) == (other["improvement"], other["val_loss"])
+        assert r["told_apart"] and r["margin"] > ACCEPT_REL, (effect, r)
+        assert "cannot tell" not in report["summary"]
+        rivals.append(effect)
+    assert len(rivals) >= 2, rivals
+
+
+@pytest.mark.slow
+def test_a_delay_and_a_stiffening_the_log_cannot_tell_apart_are_said_so():
+    """Blind run 32's case 5: a 2.9 ms delay (its true model 0.91 % better
+    than the baseline) was named a stiffening at +0.88 %, the delay refitted
+    alone +0.84 %. The report keeps the delay as the stiffening's rival, not
+    told apart, and the summary says the log cannot tell them apart."""
+    truth = {
+        "R": 9.377895933909755, "K_t": 0.11407902121051365, "K_b": 0.06976904383988562,
+        "J": 0.00031507022524437196, "b": 0.00023103175086902993, "r": 0.0007672153141249114,
+        "k_s": 61784.25628088716, "c_s": 4.679098431686972, "f_c": 0.17234272815649637,
+        "c_v": 1.5533454135967135, "d": 0.002908430866897908,
+    }  # fmt: skip
+    rig = RigConfig(
+        load_mass_kg=0.3596168806530861, spring_k_n_per_m=986.7472629556198, spring_free_x_m=-0.013791554530474147
+    )
+    log, _ = generate(SynthConfig(rig=rig, values=truth, duration_s=60.0, seed=261793567, noise_seed=227157879))
+    report = diagnose_log(log, "run32_case5.csv", progress=False)
+    named = [f for f in report["findings"] if f["accepted"]]
+    assert len(named) == 1
+    r = named[0]["rival"]
+    assert {named[0]["effect"], r["effect"]} == {"sensor_delay", "nonlinear_stiffness"}
+    assert not r["told_apart"] and 0 <= r["margin"] < ACCEPT_REL
+    assert "cannot tell the two apart" in report["summary"]
+
+
 def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again(monkeypatch):
     """The motor-Coulomb case, its baseline descended from the start that
     explains the data better alone (as every baseline was before it descended

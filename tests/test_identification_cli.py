@@ -70,6 +70,30 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert np.sqrt(np.mean((p.f - m.f) ** 2)) < 0.5
 
 
+def test_fit_every_start_descends_from_both_and_records_their_likelihoods(short_log, tmp_path):
+    """`--every-start` descends from the nominal start and the equation-error
+    estimates, keeps the likelier optimum (unless within START_TIE) and
+    records both likelihoods; without it one start and `start_nll` null."""
+    from identification._fit import START_NAMES, START_TIE
+
+    docs = {}
+    for flag in ([], ["--every-start"]):
+        out = tmp_path / f"params{len(flag)}.json"
+        assert main(["fit", str(short_log), "-o", str(out), "--quiet", *flag]) == 0
+        docs[bool(flag)] = json.loads(out.read_text())["fit"]
+    assert docs[False]["start_nll"] is None and docs[False]["start"] in START_NAMES
+    nll = docs[True]["start_nll"]
+    assert sorted(nll) == sorted(START_NAMES) and all(np.isfinite(v) for v in nll.values())
+    other = next(n for n in START_NAMES if n != docs[True]["start"])
+    assert nll[docs[True]["start"]] < nll[other] + START_TIE
+    # the start that scores better is the one the single descent took, and it
+    # is kept unless the other is likelier past the tie
+    if nll[other] < nll[docs[False]["start"]] - START_TIE:
+        assert docs[True]["start"] == other
+    else:
+        assert docs[True]["start"] == docs[False]["start"]
+
+
 def test_simulate_accepts_a_minimal_params_file(short_log, tmp_path):
     params = tmp_path / "min.json"
     params.write_text(json.dumps({"params": {"R": 9.7, "K_t": 0.1186, "K_b": 0.0611}, "effects": {}, "rig": {}}))

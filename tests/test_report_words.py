@@ -59,3 +59,50 @@ def test_a_friction_profile_is_said_the_way_it_acts(group, unit, region, more, l
         said, detail = correction_summary({"groups": {group: d}})
         assert said == words
         assert ("smoother" in detail["mechanism"][0] or "freer" in detail["mechanism"][0]) == (sign > 0)
+
+
+def _summary_with(rival):
+    from identification._report import _summary
+
+    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
+    report = {
+        "baseline": {"val_loss": 1.0, "val_nrmse": nrmse},
+        "final": {"val_loss": 0.99, "params": {"kappa": 50.8}},
+        "warnings": [],
+    }
+    named = {
+        "effect": "nonlinear_stiffness",
+        "params": {"kappa": 50.8},
+        "val_nrmse": {**nrmse, "x": 0.05},
+        "improvement": 0.0088,
+        "accepted": True,
+        "second": False,
+        **({"rival": rival} if rival else {}),
+    }
+    delay = {**named, "effect": "sensor_delay", "params": {"d": 0.00237}, "accepted": False}
+    delay.pop("rival", None)
+    return _summary(report, [], ("nonlinear_stiffness",), [named, delay], None, None)
+
+
+@pytest.mark.parametrize("margin, said", [(0.0004, True), (0.02, False)])
+def test_a_rival_within_the_margin_is_said_and_one_beyond_it_is_not(margin, said):
+    """Blind run 32's 2.9 ms delay, named a stiffening at +0.88 %, the delay
+    refitted alone +0.84 %: the summary says the log cannot tell them apart;
+    a rival the named effect beats by more than ACCEPT_REL is not mentioned."""
+    from identification._thresholds import ACCEPT_REL
+
+    rival = {
+        "effect": "sensor_delay",
+        "params": {"d": 0.00237},
+        "improvement": 0.0084,
+        "margin": margin,
+        "told_apart": margin > ACCEPT_REL,
+    }
+    words = _summary_with(rival)
+    sentence = (
+        "A sensor delay (d = 0.00237 s) fits the validation span almost as well (0.84 % better than the "
+        "baseline, against 0.88 %): string stiffening beats it by 0.04 %, under the 0.5 % an effect must "
+        "gain, so this log cannot tell the two apart."
+    )
+    assert (sentence in words) == said, words
+    assert "cannot tell" not in _summary_with(None)
