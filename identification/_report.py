@@ -354,6 +354,8 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
             f"validation loss by {100 * correction['gain']:.0f} %."
         )
     ref = (correction or {}).get("reference", {})
+    if ref.get("adopted") and final_corr:
+        parts.append(_reconciled(ref, correction, base["params"], fin["params"]))
     if ref.get("adopted") and not final_corr and ref.get("source") == "correction fit, weights zeroed":
         parts.append(
             "The catalogue model at the parameters found beside the learned correction (its weights zeroed) "
@@ -391,6 +393,39 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
     parts += [f"Warning: {w}." for w in report["warnings"]]
     return " ".join(parts)
+
+
+def _reconciled(ref, correction, before: dict, after: dict) -> str:
+    """Where the model without the correction was refitted to a better optimum
+    first (`_against_refit`), the two gains that make up the final one: the
+    correction's share, said above, is over that model, not over the baseline
+    (blind run 32's sticky stretch: 19 % of 39 %)."""
+    share = f"the correction cuts what is left by {100 * correction['gain']:.0f} %"
+    if ref["source"] == "catalogue refit":
+        return (
+            "Refitted with the training windows' initial states free, as the correction is fitted, the model "
+            f"without it finds a better optimum, {100 * ref['improvement']:.0f} % lower in validation loss; {share}."
+        )
+    moved = _moved_words(before, after)
+    return (
+        f"Fitted beside the correction, the model's own parameters moved{f' ({moved})' if moved else ''}: at "
+        f"those values, its weights zeroed, the model predicts {100 * ref['improvement']:.0f} % better than "
+        f"fitted without it, and {share}."
+    )
+
+
+def _moved_words(before: dict, after: dict, most: int = 3, rel: float = 0.05) -> str:
+    """The parameters that moved most (by more than `rel`, relative; not the
+    per-log `p0`), as 'f_c 0.418 -> 0.455 N'."""
+    rels = {
+        k: abs(after[k] - v) / abs(v)
+        for k, v in before.items()
+        if k in after and k in T.SPECS and k != "p0" and v != 0 and abs(after[k] - v) > rel * abs(v)
+    }
+    names = sorted(rels, key=lambda k: -rels[k])[:most]
+    # a log-scaled parameter driven towards zero (c_v beside a sticky stretch: 4.4e-108 N s/m) reads 0
+    shown = lambda k, v: "0" if abs(v) < 1e-3 * T.SPECS[k].scale else f"{v:.3g}"  # noqa: E731
+    return ", ".join(f"{k} {shown(k, before[k])} -> {shown(k, after[k])} {T.SPECS[k].unit}".strip() for k in names)
 
 
 def _rival_words(f) -> str:

@@ -343,6 +343,9 @@ def _check_reference(report):
         before = ref["val_loss"] if ref["adopted"] else report["baseline"]["val_loss"]
         assert corr["improvement"] == pytest.approx(1 - corr["val_loss"] / before, rel=1e-9)
     assert ref["adopted"] == (ref["physical"] and ref["improvement"] > 0)
+    # the summary's correction share is over that refit: it says both
+    said = f"cuts what is left by {100 * corr['improvement']:.0f} %"
+    assert (said in report["summary"]) == (ref["adopted"] and corr["accepted"]), report["summary"]
 
 
 def _cable():

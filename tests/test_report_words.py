@@ -106,3 +106,46 @@ def test_a_rival_within_the_margin_is_said_and_one_beyond_it_is_not(margin, said
     )
     assert (sentence in words) == said, words
     assert "cannot tell" not in _summary_with(None)
+
+
+@pytest.mark.parametrize("source", ["correction fit, weights zeroed", "catalogue refit"])
+def test_a_correction_over_a_refitted_model_says_both_gains(source):
+    """Blind run 32's sticky stretch: the loss fell 39 % from the baseline, of
+    which the correction was credited 19 %, over the model at the parameters
+    fitted beside it (weights zeroed), 25 % better than the baseline. The
+    summary says both shares, and which parameters moved."""
+    from identification._report import _summary
+
+    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
+    before = {"R": 9.7, "k_s": 4.0e4, "f_c": 0.30, "c_v": 2.3, "p0": 0.5}
+    after = {"R": 9.71, "k_s": 4.1e4, "f_c": 0.455, "c_v": 4.4e-108, "p0": 0.9}
+    report = {
+        "baseline": {"val_loss": 1.18e-3, "val_nrmse": nrmse, "params": before},
+        "final": {"val_loss": 7.15e-4, "params": after},
+        "warnings": [],
+    }
+    correction = {
+        "gain": 0.194,
+        "reference": {"adopted": True, "improvement": 0.248, "source": source},
+        "groups": {
+            "load_friction": {
+                "active_range": [0.0091, 0.0154],
+                "peak": 0.64,
+                "unit": "N",
+                "sign": -1.0,
+                "variable": "x",
+            }
+        },
+    }
+    words = _summary(report, [], (), [], correction, correction)
+    assert "It cuts the validation loss by 19 %." in words
+    if source == "catalogue refit":
+        assert (
+            "finds a better optimum, 25 % lower in validation loss; the correction cuts what is left by 19 %" in words
+        )
+    else:
+        assert (
+            "Fitted beside the correction, the model's own parameters moved (c_v 2.3 -> 0 N s/m, "
+            "f_c 0.3 -> 0.455 N): at those values, its weights zeroed, the model predicts 25 % better than "
+            "fitted without it, and the correction cuts what is left by 19 %."
+        ) in words
