@@ -10,6 +10,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from blind_cases import RUN32_CASE5, blind_log
 
 import identification._correction_stage as C
 import identification._diagnose as D
@@ -125,16 +126,7 @@ def test_a_delay_and_a_stiffening_the_log_cannot_tell_apart_are_said_so():
     than the baseline) was named a stiffening at +0.88 %, the delay refitted
     alone +0.84 %. The report keeps the delay as the stiffening's rival, not
     told apart, and the summary says the log cannot tell them apart."""
-    truth = {
-        "R": 9.377895933909755, "K_t": 0.11407902121051365, "K_b": 0.06976904383988562,
-        "J": 0.00031507022524437196, "b": 0.00023103175086902993, "r": 0.0007672153141249114,
-        "k_s": 61784.25628088716, "c_s": 4.679098431686972, "f_c": 0.17234272815649637,
-        "c_v": 1.5533454135967135, "d": 0.002908430866897908,
-    }  # fmt: skip
-    rig = RigConfig(
-        load_mass_kg=0.3596168806530861, spring_k_n_per_m=986.7472629556198, spring_free_x_m=-0.013791554530474147
-    )
-    log, _ = generate(SynthConfig(rig=rig, values=truth, duration_s=60.0, seed=261793567, noise_seed=227157879))
+    log, _ = blind_log(RUN32_CASE5)
     report = diagnose_log(log, "run32_case5.csv", progress=False)
     named = [f for f in report["findings"] if f["accepted"]]
     assert len(named) == 1

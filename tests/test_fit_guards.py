@@ -7,6 +7,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from blind_cases import RUN31_CASE9, blind_log
 
 import identification._fit as F
 from identification._fit import (
@@ -179,16 +180,8 @@ def test_a_lag_read_as_a_soft_string_does_not_choose_the_baseline():
     true 44226) from which the delay's fit found 19.5 ms. Descended from both,
     the given start's optimum is the likelier, and the delay's fit from it
     finds the lag and the string."""
-    truth = {
-        "R": 10.182533201180876, "K_t": 0.13326573900868652, "K_b": 0.06713820506377963,
-        "J": 0.00035612843309873937, "b": 0.0002430261507876721, "r": 0.0008566461404245008,
-        "k_s": 44225.627783201264, "c_s": 9.293563888886615, "f_c": 0.3856130366359558,
-        "c_v": 3.958676853401038, "d": 0.02750624087734529,
-    }  # fmt: skip
-    rig = RigConfig(
-        load_mass_kg=1.1514094987526928, spring_k_n_per_m=1696.8294317588766, spring_free_x_m=-0.01446277311206692
-    )
-    log, _ = generate(SynthConfig(rig=rig, values=truth, duration_s=60.0, seed=1221622251, noise_seed=799401693))
+    log, _ = blind_log(RUN31_CASE9)
+    truth = RUN31_CASE9["values"]
     models, datas, values0, free = catalogue_models(log)
     span = [(0, int(round(0.7 * len(log))))]
     opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False)
