@@ -102,7 +102,13 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     fig, ax = plt.subplots(figsize=(9, 4.5))
     colors = ["C2" if f["accepted"] else "0.6" for f in firsts]
     ax.barh(range(len(firsts)), gains, color=colors)
-    ax.set_yticks(range(len(firsts)), [_candidate_label(f, second) for f in firsts], fontsize=8)
+    # a rival the log cannot tell from the one named
+    close = {
+        f["rival"]["effect"]: f["effect"]
+        for f in firsts
+        if f["accepted"] and not (f.get("rival") or {}).get("told_apart", True)
+    }
+    ax.set_yticks(range(len(firsts)), [_candidate_label(f, second, close) for f in firsts], fontsize=8)
     ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:g} %")
     for y, f in enumerate(firsts):
         alone = f", alone {raw[y]:+.0f} %" if raw[y] < floor else ""
@@ -119,8 +125,11 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     return paths
 
 
-def _candidate_label(f, second) -> str:
-    """The candidate's name, and what the forward selection did with it."""
+def _candidate_label(f, second, close=None) -> str:
+    """The candidate's name, and what the forward selection did with it
+    (`close`: rival -> the effect named, where the log cannot tell them apart)."""
+    if f["effect"] in (close or {}):
+        return f"{f['effect']}\n(not told apart from {close[f['effect']]})"
     if f.get("replaced_by"):
         return f"{f['effect']}\n(replaced by {f['replaced_by']['effect']})"
     if f.get("together") and f["accepted"]:

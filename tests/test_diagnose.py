@@ -706,6 +706,10 @@ def test_the_candidates_plot_labels_what_forward_selection_did():
     )
     assert _candidate_label(joint, "asymmetric_friction") == "motor_coulomb\n(named beside asymmetric_friction)"
     assert _candidate_label({"effect": "deadzone", "accepted": True}, None) == "deadzone"
+    close = {"sensor_delay": "nonlinear_stiffness"}  # a rival not told apart from the one named
+    delay = {"effect": "sensor_delay", "accepted": False}
+    assert _candidate_label(delay, None, close) == "sensor_delay\n(not told apart from nonlinear_stiffness)"
+    assert _candidate_label({"effect": "deadzone", "accepted": True}, None, close) == "deadzone"
 
 
 def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
