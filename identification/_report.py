@@ -59,19 +59,24 @@ def _evidence(effect, pub, gain, score, before, stage) -> str:
     )
 
 
+# (factor, unit) of each effect parameter in the summary's words: the units
+# its sentences use, so a delay reads 2.37 ms, not 0.00237 s
+_SHOWN = {
+    "f_up": (1.0, "N"),
+    "f_down": (1.0, "N"),
+    "mu_s": (1.0, ""),
+    "tau_c": (1e3, "mN m"),
+    "u_dz": (1.0, "V"),
+    "d": (1e3, "ms"),
+    "i_off": (1e3, "mA"),
+    "rho": (1.0, "/rev"),
+    "kappa": (1.0, "1/m"),
+}
+
+
 def _fmt(name, v):
-    unit = {
-        "f_up": "N",
-        "f_down": "N",
-        "mu_s": "",
-        "tau_c": "N m",
-        "u_dz": "V",
-        "d": "s",
-        "i_off": "A",
-        "rho": "/rev",
-        "kappa": "1/m",
-    }.get(name, "")
-    return f"{v:.3g} {unit}".strip()
+    k, unit = _SHOWN.get(name, (1.0, ""))
+    return f"{k * v:.3g} {unit}".strip()
 
 
 def correction_summary(corr: dict) -> tuple[str, dict]:

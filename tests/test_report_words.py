@@ -100,7 +100,7 @@ def test_a_rival_within_the_margin_is_said_and_one_beyond_it_is_not(margin, said
     }
     words = _summary_with(rival)
     sentence = (
-        "A sensor delay (d = 0.00237 s) fits the validation span almost as well (0.84 % better than the "
+        "A sensor delay (d = 2.37 ms) fits the validation span almost as well (0.84 % better than the "
         "baseline, against 0.88 %): string stiffening beats it by 0.04 %, under the 0.5 % an effect must "
         "gain, so this log cannot tell the two apart."
     )
@@ -149,3 +149,13 @@ def test_a_correction_over_a_refitted_model_says_both_gains(source):
             "f_c 0.3 -> 0.455 N): at those values, its weights zeroed, the model predicts 25 % better than "
             "fitted without it, and the correction cuts what is left by 19 %."
         ) in words
+
+
+@pytest.mark.parametrize(
+    "name, value, shown",
+    [("d", 0.00237, "2.37 ms"), ("tau_c", 0.00765, "7.65 mN m"), ("i_off", -0.0306, "-30.6 mA"), ("mu_s", 0.3, "0.3")],
+)
+def test_effect_parameters_are_shown_in_the_units_the_sentences_use(name, value, shown):
+    from identification._report import _fmt
+
+    assert _fmt(name, value) == shown
