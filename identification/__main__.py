@@ -34,7 +34,7 @@ def parser() -> Parser:
         "--every-start",
         action="store_true",
         help="descend from the given (or nominal) start and from the equation-error estimates both, and keep "
-        "the likelier optimum, as diagnose's baseline does (about twice the time)",
+        "the likelier optimum, as diagnose's baseline does (one more descent, on the same compiled functions)",
     )
     f.add_argument("--quiet", action="store_true", help="no progress bar")
 
