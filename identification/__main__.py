@@ -31,10 +31,10 @@ def parser() -> Parser:
     f.add_argument("--window", type=float, default=2.0, help="multiple-shooting window [s] (default 2)")
     f.add_argument("--substeps", type=int, default=5, help="integration substeps per sample (default 5)")
     f.add_argument(
-        "--every-start",
+        "--one-start",
         action="store_true",
-        help="descend from the given (or nominal) start and from the equation-error estimates both, and keep "
-        "the likelier optimum, as diagnose's baseline does (one more descent, on the same compiled functions)",
+        help="descend only from whichever of the given (or nominal) start and the equation-error estimates "
+        "explains the data better (default: from both, the likelier optimum kept, as diagnose's baseline does)",
     )
     f.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -92,7 +92,7 @@ def _fit(args) -> int:
     if args.window <= 0 or args.substeps < 1:
         raise ValueError("--window and --substeps must be positive")
     options = FitOptions(
-        window_s=args.window, substeps=args.substeps, progress=not args.quiet, every_start=args.every_start
+        window_s=args.window, substeps=args.substeps, progress=not args.quiet, every_start=not args.one_start
     )
     result = fit_logs(logs, free, start, effects, options)
     doc = params_document(result)

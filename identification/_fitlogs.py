@@ -134,7 +134,7 @@ def params_document(result: FitResult) -> dict:
         "per_log": [{"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)],
         "noise_std": [dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma],
         "start": result.start.get("chosen"),
-        # with --every-start: each start's likelihood per sample, noise levels profiled out
+        # each start's likelihood per sample, noise levels profiled out (null: one start descended)
         "start_nll": result.start.get("nll"),
         "second_path": result.second_path,
     }

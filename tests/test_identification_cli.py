@@ -70,17 +70,18 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert np.sqrt(np.mean((p.f - m.f) ** 2)) < 0.5
 
 
-def test_fit_every_start_descends_from_both_and_records_their_likelihoods(short_log, tmp_path):
-    """`--every-start` descends from the nominal start and the equation-error
-    estimates, keeps the likelier optimum (unless within START_TIE) and
-    records both likelihoods; without it one start and `start_nll` null."""
+def test_fit_descends_from_both_starts_unless_told_one(short_log, tmp_path):
+    """`fit` descends from the nominal start and the equation-error estimates,
+    keeps the likelier optimum (unless within START_TIE) and records both
+    likelihoods; with `--one-start`, only from the one that scores better,
+    `start_nll` null."""
     from identification._fit import START_NAMES, START_TIE
 
     docs = {}
-    for flag in ([], ["--every-start"]):
+    for flag in ([], ["--one-start"]):
         out = tmp_path / f"params{len(flag)}.json"
         assert main(["fit", str(short_log), "-o", str(out), "--quiet", *flag]) == 0
-        docs[bool(flag)] = json.loads(out.read_text())["fit"]
+        docs[not flag] = json.loads(out.read_text())["fit"]
     assert docs[False]["start_nll"] is None and docs[False]["start"] in START_NAMES
     nll = docs[True]["start_nll"]
     assert sorted(nll) == sorted(START_NAMES) and all(np.isfinite(v) for v in nll.values())
