@@ -91,9 +91,18 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    # candidates, each alone against the baseline; one losing more than 20 %
-    # is drawn at -20 % (a first named only beside the second can lose 90 %
-    # alone), its value written
+    fig = candidates_figure(findings, threshold)
+    paths.append(directory / "candidates.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def candidates_figure(findings, threshold):
+    """Bar chart of each candidate's validation-loss gain alone against the
+    baseline, with the acceptance threshold; one losing more than 20 % is
+    drawn at -20 % (a first named only beside the second can lose 90 %
+    alone), its value written."""
     floor = -20.0
     firsts = [f for f in findings if not f.get("second")]
     second = next((f["effect"] for f in findings if f.get("second") and f["accepted"]), None)
@@ -110,19 +119,20 @@ def plot_diagnosis(directory, log, states, before, after, located, findings, thr
     }
     ax.set_yticks(range(len(firsts)), [_candidate_label(f, second, close) for f in firsts], fontsize=8)
     ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:g} %")
+    # room for the text right of the longest bar, in proportion to the span
+    # drawn (a fixed 8 points left a 0.9 % bar in a tenth of the axis)
+    longest, lowest = max(*gains, 100 * threshold), min(0.0, *gains)
+    right = longest + 0.45 * (longest - lowest)
     for y, f in enumerate(firsts):
         alone = f", alone {raw[y]:+.0f} %" if raw[y] < floor else ""
-        ax.text(max(gains[y], 0) + 0.5, y, f"score z {f['score']:.1f}{alone}", va="center", fontsize=8)
-    # room for the text right of the longest bar
-    ax.set_xlim(right=1.3 * max(*gains, 100 * threshold) + 8.0)
+        x = max(gains[y], 0) + 0.01 * (right - lowest)
+        ax.text(x, y, f"score z {f['score']:.1f}{alone}", va="center", fontsize=8)
+    ax.set_xlim(right=right)
     ax.set_xlabel("validation-loss improvement [%] (green: accepted)")
     ax.invert_yaxis()
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    paths.append(directory / "candidates.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-    return paths
+    return fig
 
 
 def _candidate_label(f, second, close=None) -> str:

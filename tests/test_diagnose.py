@@ -712,6 +712,35 @@ def test_the_candidates_plot_labels_what_forward_selection_did():
     assert _candidate_label({"effect": "deadzone", "accepted": True}, None, close) == "deadzone"
 
 
+@pytest.mark.parametrize("gains", [(0.88, 0.84, -0.01), (84.0, 0.3, -0.5), (1.2, 0.6, -45.0)])
+def test_the_candidates_plot_keeps_every_score_inside_the_axes(gains):
+    """Small gains (blind run 32's 0.88 % stiffening), a large one (the
+    demo's 84 %), and a candidate drawn at the -20 % floor with its value
+    written: each bar's text ends inside the axes."""
+    import matplotlib.pyplot as plt
+
+    from identification._plots_diagnose import candidates_figure
+
+    effects = ["nonlinear_stiffness", "sensor_delay", "motor_coulomb"]
+    findings = [
+        {"effect": e, "improvement": g / 100, "score": 2.7, "accepted": k == 0}
+        for k, (e, g) in enumerate(zip(effects, gains, strict=True))
+    ]
+    fig = candidates_figure(findings, ACCEPT_REL)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    box = ax.get_window_extent()
+    texts = list(ax.texts)
+    assert len(texts) == 3 and ("alone -45 %" in texts[2].get_text()) == (gains[2] < -20)
+    for t in texts:
+        b = t.get_window_extent()
+        assert box.x0 <= b.x0 and b.x1 <= box.x1, (t.get_text(), b, box)
+    # the longest bar takes at least half the axis: no wide empty margin
+    lo, hi = ax.get_xlim()
+    assert (max(gains) - lo) / (hi - lo) > 0.5
+    plt.close(fig)
+
+
 def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     """The summary when nothing is accepted: a best candidate that beats the
     margin only at values outside its bounds is said to be so, with its
