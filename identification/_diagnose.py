@@ -236,7 +236,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     if good:
         accepted = (max(good, key=lambda e: gains[e]),)
     # the other refitted leader, physical: what the first is measured against
-    rival = next((e for e in leaders if accepted and e != accepted[0] and _moved(singles[(e,)].values, e)), None)
+    rival = (
+        next((e for e in leaders if e not in accepted and _moved(singles[(e,)].values, e)), None) if accepted else None
+    )
     named_alone = accepted
     for e in sorted(effects, key=lambda e: -gains[e]):
         findings.append(_finding(e, singles[(e,)], gains[e], scores[e], (e,) == accepted, stages[()]))

@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from . import _locate as L  # noqa: E402
 from ._correction import ramp_curve  # noqa: E402
+from ._report import untold_rival  # noqa: E402
 
 SCALE = {"theta": (1.0, "rad"), "i": (1e3, "mA"), "x": (1e3, "mm"), "f": (1.0, "N")}
 STATE_LABEL = {
@@ -112,11 +113,7 @@ def candidates_figure(findings, threshold):
     colors = ["C2" if f["accepted"] else "0.6" for f in firsts]
     ax.barh(range(len(firsts)), gains, color=colors)
     # a rival the log cannot tell from the one named
-    close = {
-        f["rival"]["effect"]: f["effect"]
-        for f in firsts
-        if f["accepted"] and not (f.get("rival") or {}).get("told_apart", True)
-    }
+    close = {untold_rival(f): f["effect"] for f in firsts if untold_rival(f)}
     ax.set_yticks(range(len(firsts)), [_candidate_label(f, second, close) for f in firsts], fontsize=8)
     ax.axvline(100 * threshold, color="C3", ls="--", label=f"acceptance threshold {100 * threshold:g} %")
     # room for the text right of the longest bar, in proportion to the span

@@ -52,7 +52,7 @@ def _finding(effect, stage, gain, score, accepted, before, second=False) -> dict
 def _evidence(effect, pub, gain, score, before, stage) -> str:
     chans = max(L.CHANNELS, key=lambda c: before.val["val_nrmse"][c] - stage.val["val_nrmse"][c])
     drop = 1 - stage.val["val_nrmse"][chans] / max(before.val["val_nrmse"][chans], 1e-300)
-    params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in pub.items())
+    params = _params_words(pub)
     return (
         f"{effect} with {params}: validation loss {100 * gain:+.1f} %, score test z = {score:.1f}; "
         f"the {L.NAMES[chans]} error drops by {100 * drop:.0f} %"
@@ -77,6 +77,18 @@ _SHOWN = {
 def _fmt(name, v):
     k, unit = _SHOWN.get(name, (1.0, ""))
     return f"{k * v:.3g} {unit}".strip()
+
+
+def _params_words(params: dict) -> str:
+    """'f_up = 0.52 N, f_down = 0.14 N'."""
+    return ", ".join(f"{k} = {_fmt(k, v)}" for k, v in params.items())
+
+
+def untold_rival(finding: dict) -> str | None:
+    """The rival an accepted finding is not told apart from (`rival`, set by
+    the diagnosis where one effect is named), or None."""
+    r = finding.get("rival")
+    return r["effect"] if finding["accepted"] and r and not r["told_apart"] else None
 
 
 def correction_summary(corr: dict) -> tuple[str, dict]:
@@ -338,7 +350,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
             pm = ", ".join(f"{k} {_fmt(k, p[k])} +- {_fmt(k, v)}" for k, v in se.items() if v is not None)
             said = f"{_capital(words)}{f' ({pm}, one standard error)' if pm else ''}"
             parts.append(f"{said}; {how} cuts the validation error by {cut}." if cut else f"{said}.")
-    parts += [_rival_words(f) for f in findings if f["accepted"] and not (f.get("rival") or {}).get("told_apart", True)]
+    parts += [_rival_words(f) for f in findings if untold_rival(f)]
     if together is not None and not together.get("in_place_of"):
         parts.append("Alone, neither improves the prediction by the margin; together they do.")
     for f in findings:
@@ -377,7 +389,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
         parts += _unconfirmed(correction, reach or {})
     if not accepted and not final_corr and not any(f.get("withdrawn") for f in findings):
         best = max(findings, key=lambda f: f["improvement"]) if findings else None
-        params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in best["params"].items()) if best else ""
+        params = _params_words(best["params"]) if best else ""
         if best is not None and best["improvement"] > ACCEPT_REL and not best["physical"]:
             parts.append(
                 f"No catalogue effect is accepted: the best candidate, {best['effect']} "
@@ -436,9 +448,8 @@ def _moved_words(before: dict, after: dict, most: int = 3, rel: float = 0.05) ->
 def _rival_words(f) -> str:
     """The named effect's rival, where this log cannot tell them apart."""
     r = f["rival"]
-    params = ", ".join(f"{k} = {_fmt(k, v)}" for k, v in r["params"].items())
     return (
-        f"{_capital(_NAMED[r['effect']])} ({params}) fits the validation span almost as well "
+        f"{_capital(_NAMED[r['effect']])} ({_params_words(r['params'])}) fits the validation span almost as well "
         f"({100 * r['improvement']:.3g} % better than the baseline, against {100 * f['improvement']:.3g} %): "
         f"{_NAMED[f['effect']]} beats it by {100 * r['margin']:.2g} %, under the {100 * ACCEPT_REL:g} % "
         "an effect must gain, so this log cannot tell the two apart."
