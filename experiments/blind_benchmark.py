@@ -102,8 +102,12 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "warnings": rep["warnings"],
         "baseline_start": rep["statistics"]["baseline_start"],
         "baseline_second_path": rep["statistics"]["baseline_second_path"],
-        # the one effect named against the other refitted leader (None: no such rival)
-        "rival": next((f["rival"] for f in rep["findings"] if f["accepted"] and "rival" in f), None),
+        # the first effect named against the best other refitted leader (None: no such rival)
+        "rival": next(
+            (f["rival"] for f in rep["findings"] if f["accepted"] and not f["second"] and "rival" in f), None
+        ),
+        # a second effect against the best other pair beside the first
+        "rival_second": next((f["rival"] for f in rep["findings"] if f["second"] and "rival" in f), None),
     }
     # the final model's parameters beside the truth's (None: the truth has no
     # such parameter, an effect named that is not there)

@@ -9,8 +9,9 @@ these rigs do not show (experiments/stiffening_bound.py). `diagnose` sees only
 the log. Reported per case: what was named, the sizes found against the
 truth, and the true model's worth: the pair against each effect alone
 (`second_gain`: the pair's validation loss against the better single; the
-second effect is detectable only where that beats SECOND_REL). Summarised:
-both named, a wrong effect named, where the second was detectable. Seeds
+second effect is detectable only where that beats SECOND_REL), and each named
+effect's rival where the report holds one. Summarised: both named, a wrong
+effect named, where the second was detectable, rivals not told apart. Seeds
 come from fresh OS entropy (recorded). Synthetic rigs, not real ones.
 """
 
@@ -68,8 +69,20 @@ def run_case(rng, duration):
         "wrong": [e for e in named if e not in pair],
         "params": found,
         "second_gain": 1 - loss[pair] / min(loss[(pair[0],)], loss[(pair[1],)]),
+        # each effect named against its rival, where the report holds one (None: no such rival)
+        "rivals": {f["effect"]: f["rival"] for f in rep["findings"] if f["accepted"] and "rival" in f} or None,
         "summary": rep["summary"],
         "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _rivals(cases) -> dict:
+    rs = [(c, r) for c in cases for r in (c["rivals"] or {}).values()]
+    close = [(c, r) for c, r in rs if not r["told_apart"]]
+    return {
+        "told_apart": len(rs) - len(close),
+        "not_told_apart": len(close),
+        "not_told_apart_the_truth_the_rival": sum(r["effect"] in c["effects"] for c, r in close),
     }
 
 
@@ -113,6 +126,9 @@ def main(argv=None):
         "both_named_where_detectable": sum(c["both_named"] for c in detectable),
         "a_wrong_effect_named": sum(bool(c["wrong"]) for c in cases),
         "median_relative_size_error": float(np.median(errors)) if errors else None,
+        # over every effect named with a rival (the first's: the best other
+        # leader; the second's: the best other pair beside the first)
+        "rivals": _rivals(cases),
         "max_relative_size_error": float(np.max(errors)) if errors else None,
     }
     print(json.dumps(summary, indent=1))

@@ -70,6 +70,7 @@ from ._stderr import effect_stderr
 from ._thresholds import (
     ACCEPT_REL,
     CORRECTION_REL,
+    REFIT_LEADERS,
     REFIT_REL,
     REFIT_TOP,
     REPORT_Z,
@@ -227,25 +228,31 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     # screened at 0.0046 V (+1.7 %), under `_moved`'s hundredth of its scale,
     # and was named nowhere; refitted, 0.0743 V (+7.9 %).
     ranked = sorted(effects, key=lambda e: -gains[e])
-    leaders = [e for e in ranked[:REFIT_TOP] if gains[e] > REFIT_REL and _inside(singles[(e,)].values, e)]
+    leaders = [e for e in ranked[:REFIT_LEADERS] if gains[e] > REFIT_REL and _inside(singles[(e,)].values, e)]
     for e in leaders:
         singles[(e,)] = _refit(models, datas, free, singles[(e,)].values, (e,), train, val, opts, n_train)
         gains[e] = _gain(stages[()].val, singles[(e,)].val)
+    screened, leaders = leaders, sorted(leaders, key=lambda e: -gains[e])  # by the refits' gains from here on
     good = [e for e in leaders if gains[e] > ACCEPT_REL and _moved(singles[(e,)].values, e)]
     timing["refit_leaders_s"] = time.perf_counter() - t_refit
     if good:
         accepted = (max(good, key=lambda e: gains[e]),)
-    # the other refitted leader, physical: what the first is measured against
+    # the best other refitted leader, physical: what the first is measured against
     rival = (
         next((e for e in leaders if e not in accepted and _moved(singles[(e,)].values, e)), None) if accepted else None
     )
     named_alone = accepted
+    rival2 = named_pair = None
     for e in sorted(effects, key=lambda e: -gains[e]):
-        findings.append(_finding(e, singles[(e,)], gains[e], scores[e], (e,) == accepted, stages[()]))
+        f = _finding(e, singles[(e,)], gains[e], scores[e], (e,) == accepted, stages[()], refitted=e in leaders)
+        findings.append(f)
     stages.update(singles)
-    if not accepted and len(leaders) == 2:
+    if not accepted and len(leaders) >= 2:
+        # the two that screened best: a pair that only helps together can
+        # screen well alone (window states held) and refit worse than the
+        # baseline, where a third, unrelated, refits a little better
         t3 = time.perf_counter()
-        pair = _leaders_together(models, datas, free, leaders, singles, stages[()], train, val, opts, n_train)
+        pair = _leaders_together(models, datas, free, screened[:2], singles, stages[()], train, val, opts, n_train)
         if pair is not None:
             accepted = pair.effects
             stages[accepted] = pair
@@ -279,7 +286,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         for e in sorted(others, key=lambda e: -g2[e])[:REFIT_TOP]:
             if g2[e] > REFIT_REL and _inside(pairs[e].values, e):
                 tried[e] = _refit(models, datas, free, pairs[e].values, (accepted[0], e), train, val, opts, n_train)
-        # The first's other leader also from its own refit, the first's
+        # The first's other leaders also from their own refits, the first's
         # parameters added (the better start by training loss). The pairs'
         # screening starts from the first's refit, and that refit can have bent
         # the baseline to stand in for the second: beside strand friction
@@ -308,7 +315,14 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             swap = _replace_first(
                 models, datas, free, accepted[0], e2, st2, leaders, singles, train, val, opts, n_train
             )
-            if swap is not None:
+            if swap is None:
+                # the best other pair refitted, physical: what the second is measured against
+                rival2 = min(
+                    (e for e, st in tried.items() if e != e2 and _physical(st.values, st.effects)),
+                    key=lambda e: tried[e].val["val_loss"],
+                    default=None,
+                )
+            else:
                 c, st2 = swap
                 for f in findings:
                     if f["effect"] == accepted[0]:
@@ -325,6 +339,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
             lost = stages[()].val["val_loss"] - first.val["val_loss"]
             accepted = (e2, accepted[0]) if first.val["val_loss"] - st2.val["val_loss"] > lost else (accepted[0], e2)
             stages[accepted] = dataclasses.replace(st2, effects=accepted)
+            named_pair = accepted
         timing["second_effect_s"] = time.perf_counter() - t3
     final = stages[accepted]
 
@@ -371,8 +386,13 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         final = stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5
 
-    if rival is not None and accepted == named_alone:  # not where a pair, a swap or a withdrawal followed
-        _against_rival(findings, accepted[0], rival, singles)
+    # not where a pair, a swap or a withdrawal followed the one compared
+    if rival is not None and accepted == named_alone:
+        f = next(f for f in findings if f["effect"] == rival)
+        _against_rival(_named(findings, accepted[0]), singles[accepted], rival, singles[(rival,)], f["improvement"])
+    if rival2 is not None and accepted == named_pair:
+        e2 = next(f for f in findings if f["second"])["effect"]  # both refitted before any correction
+        _against_rival(_named(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)
 
     if accepted and not final_corr:
         # the catalogue model is a solution of the training problem: its
@@ -504,25 +524,33 @@ def _leaders_together(models, datas, free, leaders, singles, base: Stage, train,
     return None
 
 
-def _against_rival(findings, named: str, rival: str, singles) -> None:
-    """Record on the finding of the one effect `named` how it compares with
-    `rival`, the other leader refitted alone: `margin` = 1 - L_named / L_rival
-    (validation losses), the gain the named effect has over the rival, and
-    whether it clears ACCEPT_REL, the margin an effect must clear over the
-    baseline; under it this log cannot tell the two apart. At the detection
-    limit two effects can fit a log equally well: blind run 32's 2.9 ms delay
-    (true model 0.91 % better than the baseline) was named a stiffening at
-    +0.88 %, the delay refitted +0.84 %."""
-    a, b = singles[(named,)], singles[(rival,)]
-    margin = _gain(b.val, a.val)
-    f = next(f for f in findings if f["effect"] == named)
-    f["rival"] = {
+def _named(findings, effect: str, second: bool = False) -> dict:
+    """The finding of `effect`, the second's where `second`."""
+    return next(f for f in findings if f["effect"] == effect and f["second"] == second)
+
+
+def _against_rival(
+    finding, named: Stage, rival: str, other: Stage, improvement: float, threshold: float = ACCEPT_REL
+) -> None:
+    """Record on `finding`, the named effect's, how the model `named` compares
+    with `other`, the model with `rival` in its place, each refitted:
+    `margin` = 1 - L_named / L_other (validation losses), and whether it
+    clears `threshold`, the margin the effect had to clear to be accepted
+    (ACCEPT_REL for the first, SECOND_REL for a second, over the first alone);
+    under it this log cannot tell the two apart. `improvement` is the rival's
+    own, over what the named effect's gain is measured against. At the
+    detection limit two effects can fit a log equally well: blind run 32's
+    2.9 ms delay (true model 0.91 % better than the baseline) was named a
+    stiffening at +0.88 %, the delay refitted +0.84 %."""
+    margin = _gain(other.val, named.val)
+    finding["rival"] = {
         "effect": rival,
-        "params": effect_to_public(rival, b.values),
-        "val_loss": b.val["val_loss"],
-        "improvement": next(g["improvement"] for g in findings if g["effect"] == rival),
+        "params": effect_to_public(rival, other.values),
+        "val_loss": other.val["val_loss"],
+        "improvement": improvement,
         "margin": margin,
-        "told_apart": bool(margin > ACCEPT_REL),
+        "threshold": threshold,
+        "told_apart": bool(margin > threshold),
     }
 
 

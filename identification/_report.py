@@ -29,7 +29,7 @@ from ._warnings import (
 SCHEMA = "tsa-diagnosis/1"
 
 
-def _finding(effect, stage, gain, score, accepted, before, second=False) -> dict:
+def _finding(effect, stage, gain, score, accepted, before, second=False, refitted=True) -> dict:
     pub = effect_to_public(effect, stage.values)
     val = stage.val
     evidence = _evidence(effect, pub, gain, score, before, stage)
@@ -42,6 +42,8 @@ def _finding(effect, stage, gain, score, accepted, before, second=False) -> dict
         "score": score,
         "accepted": bool(accepted),
         "second": second,
+        # refitted in full; else the screening's fit, its window states held
+        "refitted": refitted,
         # inside its bounds and not negligible (`_moved`): a gain at values
         # that are not is no evidence of the effect
         "physical": _moved(stage.values, effect),
@@ -350,7 +352,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
             pm = ", ".join(f"{k} {_fmt(k, p[k])} +- {_fmt(k, v)}" for k, v in se.items() if v is not None)
             said = f"{_capital(words)}{f' ({pm}, one standard error)' if pm else ''}"
             parts.append(f"{said}; {how} cuts the validation error by {cut}." if cut else f"{said}.")
-    parts += [_rival_words(f) for f in findings if untold_rival(f)]
+    parts += [_rival_words(f, findings) for f in findings if untold_rival(f)]
     if together is not None and not together.get("in_place_of"):
         parts.append("Alone, neither improves the prediction by the margin; together they do.")
     for f in findings:
@@ -445,14 +447,19 @@ def _moved_words(before: dict, after: dict, most: int = 3, rel: float = 0.05) ->
     return ", ".join(f"{k} {shown(k, before[k])} -> {shown(k, after[k])} {T.SPECS[k].unit}".strip() for k in names)
 
 
-def _rival_words(f) -> str:
-    """The named effect's rival, where this log cannot tell them apart."""
+def _rival_words(f, findings) -> str:
+    """The named effect's rival, where this log cannot tell them apart (for a
+    second effect: the rival beside the first)."""
     r = f["rival"]
+    rival, over, must = _capital(_NAMED[r["effect"]]), "the baseline", "an effect"
+    if f["second"]:
+        first = _NAMED[next(g["effect"] for g in findings if g["accepted"] and not g["second"])]
+        rival, over, must = f"Beside {first}, {_NAMED[r['effect']]}", f"{first} alone", "a second effect"
     return (
-        f"{_capital(_NAMED[r['effect']])} ({_params_words(r['params'])}) fits the validation span almost as well "
-        f"({100 * r['improvement']:.3g} % better than the baseline, against {100 * f['improvement']:.3g} %): "
-        f"{_NAMED[f['effect']]} beats it by {100 * r['margin']:.2g} %, under the {100 * ACCEPT_REL:g} % "
-        "an effect must gain, so this log cannot tell the two apart."
+        f"{rival} ({_params_words(r['params'])}) fits the validation span almost as well "
+        f"({100 * r['improvement']:.3g} % better than {over}, against {100 * f['improvement']:.3g} %): "
+        f"{_NAMED[f['effect']]} beats it by {100 * r['margin']:.2g} %, under the "
+        f"{100 * r['threshold']:g} % {must} must gain, so this log cannot tell the two apart."
     )
 
 

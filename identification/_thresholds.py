@@ -29,13 +29,20 @@ ACCEPT_REL = 0.005
 SECOND_REL = 0.01
 CORRECTION_REL = 0.05
 STRUCTURE_Z = 4.0
-REFIT_TOP = 2  # screening leaders refitted in full before one is chosen
-# ... if their screening gain (window states held) passes REFIT_REL: screening
+# Screening leaders refitted in full before the first effect is chosen. Two
+# through session 27: pair_benchmark_run9.json's case 6 (strand friction, mu_s
+# 0.0615, beside a 13 ms delay) screened a stiffening +19.9 %, the delay
+# +18.6 %, strand friction +15.6 %; the friction, third, was never refitted,
+# so the floating step could not put it in the stiffening's place, and the
+# delay alone was named.
+REFIT_LEADERS = 3
+REFIT_TOP = 2  # the second effect's best pairs refitted in full
+# ... each if its screening gain (window states held) passes REFIT_REL: screening
 # understates the gain (blind run 10: a 716 1/m stiffening screened at 0.4 %,
 # 0.8 % refitted; blind run 16: another screened at 0.2 %, under the bar then,
 # half of ACCEPT_REL, refitted 0.71 %), and on the 52 effect-free logs it
 # never passed 0.092 %. The second effect's REFIT_TOP best pairs are refitted
-# past it too (and the pair with the first's other leader, whatever it screened).
+# past it too (and the pairs with the first's other leaders, whatever they screened).
 REFIT_REL = 0.0015
 CORRECTION_STEPS = 40  # Levenberg-Marquardt steps of the chosen correction's full refit
 REPORT_Z = 5.0

@@ -1,6 +1,7 @@
-"""Blind-benchmark cases rebuilt for tests from their recorded configurations
-(full-precision truth, rig and seeds; experiments/results/blind_benchmark_runN.json),
-so that a test pins what a run found on that very log."""
+"""Blind- and pair-benchmark cases rebuilt for tests from their recorded
+configurations (full-precision truth, rig and seeds; blind_benchmark_runN.json
+in experiments/results/, or regenerated from a pair run's entropy), so that a
+test pins what a run found on that very log."""
 
 from tsa_jax import RigConfig
 from tsa_jax.synth import SynthConfig, generate
@@ -26,6 +27,19 @@ RUN32_CASE5 = {
     },
     "rig": (0.3596168806530861, 986.7472629556198, -0.013791554530474147),
     "seeds": (261793567, 227157879),
+}  # fmt: skip
+
+# pair run 9 (entropy 256367265180535918647338961521851931245), case 6: strand
+# friction beside a 13 ms delay; the log's noise seed follows from its seed
+PAIR9_CASE6 = {
+    "values": {
+        "R": 10.053078959275327, "K_t": 0.10134685991112008, "K_b": 0.05448313398634099,
+        "J": 0.00034821966856406336, "b": 0.00015635327406375758, "r": 0.0007921855215949276,
+        "k_s": 58342.56842156421, "c_s": 2.4971594360184417, "f_c": 0.17539039868550427,
+        "c_v": 0.6182056988329211, "mu_s": 0.06150582440722753, "d": 0.013006898252484727,
+    },
+    "rig": (0.5768699763746419, 386.2258420815236, -0.017736489708682385),
+    "seeds": (86069322, None),
 }  # fmt: skip
 
 

@@ -10,7 +10,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from blind_cases import RUN32_CASE5, blind_log
+from blind_cases import PAIR9_CASE6, RUN32_CASE5, blind_log
 
 import identification._correction_stage as C
 import identification._diagnose as D
@@ -24,7 +24,14 @@ from identification._filters import noise_std
 from identification._fit import START_TIE, initial_point
 from identification._report import _summary
 from identification._stage import _moved
-from identification._thresholds import ACCEPT_REL, CORRECTION_REL, HIDDEN_NRMSE, REFIT_TOP, SECOND_REL
+from identification._thresholds import (
+    ACCEPT_REL,
+    CORRECTION_REL,
+    HIDDEN_NRMSE,
+    REFIT_LEADERS,
+    REFIT_TOP,
+    SECOND_REL,
+)
 from identification._uncertainty import uncertainty_at
 from tsa_jax import RigConfig
 from tsa_jax._effects import effects_from_public
@@ -100,9 +107,9 @@ def test_each_catalogue_effect_is_named(effect):
 
 
 def test_a_named_effect_is_told_apart_from_the_other_refitted_leader():
-    """At these sizes the one effect named beats the other leader, refitted
-    alone and physical, by more than ACCEPT_REL (`rival.margin`, from the two
-    findings' validation losses), and the summary claims no ambiguity."""
+    """At these sizes the one effect named beats the best other leader,
+    refitted alone and physical, by more than ACCEPT_REL (`rival.margin`, from
+    the two findings' validation losses), and the summary claims no ambiguity."""
     rivals = []
     for effect in CASES:
         report, _ = _diagnose(effect, seed=11, values=effects_from_public({effect: CASES[effect]}))
@@ -111,7 +118,10 @@ def test_a_named_effect_is_told_apart_from_the_other_refitted_leader():
             continue
         r = named[0]["rival"]
         other = next(f for f in report["findings"] if f["effect"] == r["effect"])
-        assert other["physical"] and not other["accepted"]
+        assert other["physical"] and other["refitted"] and not other["accepted"]
+        # the best of the others refitted
+        others = [f for f in report["findings"] if f["refitted"] and f["physical"] and not f["accepted"]]
+        assert other["val_loss"] == min(f["val_loss"] for f in others)
         assert r["margin"] == pytest.approx(1 - named[0]["val_loss"] / other["val_loss"], rel=1e-12)
         assert (r["improvement"], r["val_loss"]) == (other["improvement"], other["val_loss"])
         assert r["told_apart"] and r["margin"] > ACCEPT_REL, (effect, r)
@@ -134,6 +144,28 @@ def test_a_delay_and_a_stiffening_the_log_cannot_tell_apart_are_said_so():
     assert {named[0]["effect"], r["effect"]} == {"sensor_delay", "nonlinear_stiffness"}
     assert not r["told_apart"] and 0 <= r["margin"] < ACCEPT_REL
     assert "cannot tell the two apart" in report["summary"]
+
+
+@pytest.mark.slow
+def test_a_third_screened_candidate_is_refitted_and_can_be_named_first():
+    """Pair run 9's case 6: strand friction (mu_s 0.0615) beside a 13 ms delay
+    screened third (+15.6 %), behind a stiffening (+19.9 %) and the delay
+    (+18.6 %). With two leaders refitted, it never was, and the delay alone was
+    named. Refitted, it predicts 53 % better than the baseline and is named
+    first, the delay second, both at their sizes; the second is measured
+    against the best other pair beside the first, on SECOND_REL."""
+    log, _ = blind_log(PAIR9_CASE6)
+    report = diagnose_log(log, "pair9_case6.csv", progress=False)
+    assert report["final"]["effects"] == ["strand_friction", "sensor_delay"], report["summary"]
+    assert sum(f["refitted"] for f in report["findings"] if not f["second"]) == REFIT_LEADERS
+    final, truth = report["final"]["params"], PAIR9_CASE6["values"]
+    assert final["mu_s"] == pytest.approx(truth["mu_s"], rel=0.01)
+    assert final["d"] == pytest.approx(truth["d"], rel=0.02)
+    second = next(f for f in report["findings"] if f["second"])
+    r = second["rival"]
+    assert r["effect"] not in report["final"]["effects"] and r["threshold"] == SECOND_REL
+    assert r["margin"] == pytest.approx(1 - second["val_loss"] / r["val_loss"], rel=1e-12)
+    assert r["told_apart"] == (r["margin"] > SECOND_REL)
 
 
 def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again(monkeypatch):
@@ -951,8 +983,8 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
     monkeypatch.setattr(D, "_refit", pushing)
     report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
     # the true pair was refitted first (it screened best); at most REFIT_TOP
-    # pairs, and the first's other leader from its own fit
-    assert pairs and set(pairs[0]) == set(truth) and len(pairs) <= REFIT_TOP + 1, pairs
+    # pairs, and the first's other leaders from their own fits
+    assert pairs and set(pairs[0]) == set(truth) and len(pairs) <= REFIT_TOP + REFIT_LEADERS - 1, pairs
     assert report["final"]["effects"] == [pairs[0][0]], report["summary"]
     assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]
 

@@ -96,6 +96,7 @@ def test_a_rival_within_the_margin_is_said_and_one_beyond_it_is_not(margin, said
         "params": {"d": 0.00237},
         "improvement": 0.0084,
         "margin": margin,
+        "threshold": ACCEPT_REL,
         "told_apart": margin > ACCEPT_REL,
     }
     words = _summary_with(rival)
@@ -106,6 +107,48 @@ def test_a_rival_within_the_margin_is_said_and_one_beyond_it_is_not(margin, said
     )
     assert (sentence in words) == said, words
     assert "cannot tell" not in _summary_with(None)
+
+
+@pytest.mark.parametrize("margin, said", [(0.004, True), (0.03, False)])
+def test_a_second_effect_and_its_rival_beside_the_first_are_said_against_the_second_margin(margin, said):
+    """A second effect is measured against the best other pair refitted beside
+    the first, on SECOND_REL, the margin a second must gain over the first
+    alone (here 0.4 % is under it, though over ACCEPT_REL): the summary says
+    the log cannot tell the two apart beside the first."""
+    from identification._report import _summary
+    from identification._thresholds import SECOND_REL
+
+    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
+    report = {
+        "baseline": {"val_loss": 1.0, "val_nrmse": nrmse},
+        "final": {"val_loss": 0.46, "params": {"mu_s": 0.0616, "d": 0.0129}},
+        "warnings": [],
+    }
+    first = {
+        "effect": "strand_friction",
+        "params": {"mu_s": 0.0616},
+        "val_nrmse": {**nrmse, "f": 0.05},
+        "improvement": 0.527,
+        "accepted": True,
+        "second": False,
+    }
+    rival = {
+        "effect": "nonlinear_stiffness",
+        "params": {"kappa": 31.1},
+        "improvement": 0.0906,
+        "margin": margin,
+        "threshold": SECOND_REL,
+        "told_apart": margin > SECOND_REL,
+    }
+    second = {**first, "effect": "sensor_delay", "params": {"d": 0.0129}, "improvement": 0.0945, "second": True}
+    words = _summary(report, [], ("strand_friction", "sensor_delay"), [first, {**second, "rival": rival}], None, None)
+    sentence = (
+        "Beside strand friction, string stiffening (kappa = 31.1 1/m) fits the validation span almost as well "
+        "(9.06 % better than strand friction alone, against 9.45 %): a sensor delay beats it by "
+        f"{100 * margin:.2g} %, under the 1 % a second effect must gain, so this log cannot tell the two apart."
+    )
+    assert (sentence in words) == said, words
+    assert "cannot tell" not in _summary(report, [], ("strand_friction", "sensor_delay"), [first, second], None, None)
 
 
 @pytest.mark.parametrize("source", ["correction fit, weights zeroed", "catalogue refit"])
