@@ -376,6 +376,12 @@ def summarise(cases, ss, args, wall, complete):
         # report says the log cannot tell them apart; how often the truth is
         # the one named, and how often the rival
         "rivals_not_told_apart": _rivals(cases),
+        # a second effect named (on these one-mismatch logs, one the truth did not hold,
+        # or beside a cable or sticky stretch), against the best other pair beside the first
+        "second_rivals": {
+            "told_apart": sum(bool(c.get("rival_second") and c["rival_second"]["told_apart"]) for c in cases),
+            "not_told_apart": sum(bool(c.get("rival_second") and not c["rival_second"]["told_apart"]) for c in cases),
+        },
         "median_val_loss_reduction_with_effect": _median(with_effect, "reduction"),
         "median_val_loss_reduction_moderate": _median(
             [c for c in with_effect if c["truth"]["fraction"] >= 1 / 3], "reduction"
@@ -509,6 +515,12 @@ def report(results):
             f"one effect named with a rival it beats by more than the acceptance margin: {r['told_apart']}; "
             f"by less (the report says the log cannot tell them apart): {r['cases']}, of which the truth "
             f"named {r['truth_named']}, the truth the rival {r['truth_the_rival']}"
+        )
+    r2 = results.get("second_rivals")
+    if r2:
+        print(
+            f"a second effect named with a rival beside the first it beats by more than its margin: "
+            f"{r2['told_apart']}; by less: {r2['not_told_apart']}"
         )
     for label, t in results.get("where_the_time_goes", {}).items():
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f}" for k, v in t["median_stage_s"].items())
