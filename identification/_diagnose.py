@@ -498,8 +498,8 @@ def _replace_first(models, datas, free, a, b, pair: Stage, leaders, singles, tra
 
 
 def _leaders_together(models, datas, free, leaders, singles, base: Stage, train, val, opts, n_train):
-    """The two refitted leaders as a pair, where neither alone beat the
-    baseline by its margin: refitted from each one's own refit with the
+    """The two leaders that screened best as a pair, where neither alone beat
+    the baseline by its margin: refitted from each one's own refit with the
     other's parameters off, the start with the lower training loss kept; taken
     where both stay physical, it beats the baseline by ACCEPT_REL + SECOND_REL
     (the first's margin and the second's) and each alone by SECOND_REL.
