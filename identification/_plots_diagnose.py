@@ -103,7 +103,7 @@ def candidates_figure(findings, threshold):
     """Bar chart of each candidate's validation-loss gain alone against the
     baseline, with the acceptance threshold; one losing more than 20 % is
     drawn at -20 % (a first named only beside the second can lose 90 %
-    alone), its value written."""
+    alone), its value written; one not refitted in full is hatched."""
     floor = -20.0
     firsts = [f for f in findings if not f.get("second")]
     second = next((f["effect"] for f in findings if f.get("second") and f["accepted"]), None)
@@ -111,7 +111,14 @@ def candidates_figure(findings, threshold):
     gains = [max(g, floor) for g in raw]
     fig, ax = plt.subplots(figsize=(9, 4.5))
     colors = ["C2" if f["accepted"] else "0.6" for f in firsts]
-    ax.barh(range(len(firsts)), gains, color=colors)
+    bars = ax.barh(range(len(firsts)), gains, color=colors)
+    # a screening fit's gain (window states held) understates a full refit's
+    screened = [b for b, f in zip(bars, firsts, strict=True) if not f.get("refitted", True)]
+    for b in screened:
+        b.set_hatch("//")
+        b.set_edgecolor("white")
+    if screened:
+        screened[0].set_label("screening fit only (window states held)")
     # a rival the log cannot tell from the one named
     close = {untold_rival(f): f["effect"] for f in firsts if untold_rival(f)}
     ax.set_yticks(range(len(firsts)), [_candidate_label(f, second, close) for f in firsts], fontsize=8)

@@ -773,6 +773,24 @@ def test_the_candidates_plot_keeps_every_score_inside_the_axes(gains):
     plt.close(fig)
 
 
+def test_the_candidates_plot_hatches_the_bars_of_screening_fits_only():
+    """A candidate not refitted in full shows its screening fit's gain, which
+    understates a refit's: its bar is hatched, and the legend says why."""
+    import matplotlib.pyplot as plt
+
+    from identification._plots_diagnose import candidates_figure
+
+    findings = [
+        {"effect": e, "improvement": g, "score": 2.0, "accepted": e == "strand_friction", "refitted": r}
+        for e, g, r in [("strand_friction", 0.53, True), ("sensor_delay", 0.19, True), ("deadzone", 0.01, False)]
+    ]
+    fig = candidates_figure(findings, ACCEPT_REL)
+    ax = fig.axes[0]
+    assert [bool(p.get_hatch()) for p in ax.patches] == [False, False, True]
+    assert "screening fit only (window states held)" in [t.get_text() for t in ax.get_legend().get_texts()]
+    plt.close(fig)
+
+
 def test_a_candidate_gaining_only_at_unphysical_values_is_not_called_noise():
     """The summary when nothing is accepted: a best candidate that beats the
     margin only at values outside its bounds is said to be so, with its
