@@ -16,7 +16,7 @@ from ._stage import (
     Stage,
     _moved,
 )
-from ._thresholds import ACCEPT_REL
+from ._thresholds import ACCEPT_REL, CORRECTION_REL
 from ._tsa import stiffness_warning
 from ._warnings import (
     STILL_CHANNELS,
@@ -409,9 +409,28 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
                 f"No missing physics found (best candidate {best['effect']} at {params}, "
                 f"{100 * best['improvement']:+.1f} %, is within what noise gives)."
             )
+    if correction is not None and not final_corr and not correction.get("dropped"):
+        parts += _hinted(correction)
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
     parts += [f"Warning: {w}." for w in report["warnings"]]
     return " ".join(parts)
+
+
+def _hinted(correction) -> list[str]:
+    """The learned correction fitted to the structure left that gains more
+    than a catalogue effect must (ACCEPT_REL) but not its own margin
+    (CORRECTION_REL): where it acts and what it suggests, said as a hint. On
+    blind run 34's sticky stretch (0.35 N at 5.3-12.0 mm, true model 4.4 %)
+    it found extra friction at 5.4-11.9 mm, +4.4 %, and the summary said
+    only that no catalogue effect helps."""
+    if not ACCEPT_REL < correction["gain"] <= CORRECTION_REL:
+        return []
+    words, detail = correction_summary(correction)
+    return [
+        f"A learned correction fitted to the structure left finds {words} (suggests: "
+        f"{', '.join(detail['mechanism'])}), but cuts the validation loss by only {100 * correction['gain']:.1f} %, "
+        f"under the {100 * CORRECTION_REL:g} % a learned correction must gain: a hint, not accepted."
+    ]
 
 
 def _reconciled(ref, correction, before: dict, after: dict) -> str:

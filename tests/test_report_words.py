@@ -202,3 +202,32 @@ def test_effect_parameters_are_shown_in_the_units_the_sentences_use(name, value,
     from identification._report import _fmt
 
     assert _fmt(name, value) == shown
+
+
+@pytest.mark.parametrize("gain, said", [(0.044, True), (0.003, False), (0.08, False)])
+def test_a_correction_under_its_margin_is_said_as_a_hint(gain, said):
+    """Blind run 34's sticky stretch (0.35 N at 5.3-12.0 mm; true model
+    4.4 % better than the baseline): the learned correction found extra
+    friction at 5.4-11.9 mm for +4.4 %, under its 5 % margin. The summary
+    says where it acts, as a hint; a gain under ACCEPT_REL is not worth a
+    sentence, and one over the margin is accepted and said otherwise."""
+    from identification._report import _summary
+
+    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
+    report = {
+        "baseline": {"val_loss": 8.87e-4, "val_nrmse": nrmse, "params": {}},
+        "final": {"val_loss": 8.87e-4, "params": {}},
+        "warnings": [],
+    }
+    group = {"active_range": [0.0054, 0.0119], "peak": 0.35, "unit": "N", "sign": -1.0, "variable": "x"}
+    correction = {"gain": gain, "groups": {"load_friction": group}}
+    words = _summary(report, [], (), [], correction, None)
+    sentence = (
+        "A learned correction fitted to the structure left finds extra friction on the load of up to 0.35 N for "
+        "x between 5.4 and 11.9 mm, opposing the motion (suggests: a rough or sticky stretch of the guide "
+        f"(x between 5.4 and 11.9 mm)), but cuts the validation loss by only {100 * gain:.1f} %, under the 5 % "
+        "a learned correction must gain: a hint, not accepted."
+    )
+    assert (sentence in words) == said, words
+    # one that cleared its margin and was dropped later is said by _unconfirmed instead
+    assert "a hint" not in _summary(report, [], (), [], {**correction, "dropped": True}, None)
