@@ -61,24 +61,32 @@ def test_a_friction_profile_is_said_the_way_it_acts(group, unit, region, more, l
         assert ("smoother" in detail["mechanism"][0] or "freer" in detail["mechanism"][0]) == (sign > 0)
 
 
+NRMSE = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
+
+
+def _doc(base_loss: float, final_loss: float, final: dict, base: dict | None = None) -> dict:
+    """The parts of a report `_summary` reads: baseline, final and warnings."""
+    baseline = {"val_loss": base_loss, "val_nrmse": NRMSE, **({"params": base} if base is not None else {})}
+    return {"baseline": baseline, "final": {"val_loss": final_loss, "params": final}, "warnings": []}
+
+
+def _first(effect: str, params: dict, improvement: float, channel: str, **more) -> dict:
+    """An accepted first effect's finding, its error on `channel` halved."""
+    nrmse = {**NRMSE, channel: 0.05}
+    found = {"effect": effect, "params": params, "val_nrmse": nrmse, "improvement": improvement}
+    return {**found, "accepted": True, "second": False, **more}
+
+
+def _rival(effect: str, params: dict, improvement: float, margin: float, threshold: float) -> dict:
+    margins = {"margin": margin, "threshold": threshold, "told_apart": margin > threshold}
+    return {"effect": effect, "params": params, "improvement": improvement, **margins}
+
+
 def _summary_with(rival):
     from identification._report import _summary
 
-    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
-    report = {
-        "baseline": {"val_loss": 1.0, "val_nrmse": nrmse},
-        "final": {"val_loss": 0.99, "params": {"kappa": 50.8}},
-        "warnings": [],
-    }
-    named = {
-        "effect": "nonlinear_stiffness",
-        "params": {"kappa": 50.8},
-        "val_nrmse": {**nrmse, "x": 0.05},
-        "improvement": 0.0088,
-        "accepted": True,
-        "second": False,
-        **({"rival": rival} if rival else {}),
-    }
+    report = _doc(1.0, 0.99, {"kappa": 50.8})
+    named = _first("nonlinear_stiffness", {"kappa": 50.8}, 0.0088, "x", **({"rival": rival} if rival else {}))
     delay = {**named, "effect": "sensor_delay", "params": {"d": 0.00237}, "accepted": False}
     delay.pop("rival", None)
     return _summary(report, [], ("nonlinear_stiffness",), [named, delay], None, None)
@@ -91,15 +99,7 @@ def test_a_rival_within_the_margin_is_said_and_one_beyond_it_is_not(margin, said
     a rival the named effect beats by more than ACCEPT_REL is not mentioned."""
     from identification._thresholds import ACCEPT_REL
 
-    rival = {
-        "effect": "sensor_delay",
-        "params": {"d": 0.00237},
-        "improvement": 0.0084,
-        "margin": margin,
-        "threshold": ACCEPT_REL,
-        "told_apart": margin > ACCEPT_REL,
-    }
-    words = _summary_with(rival)
+    words = _summary_with(_rival("sensor_delay", {"d": 0.00237}, 0.0084, margin, ACCEPT_REL))
     sentence = (
         "A sensor delay (d = 2.37 ms) fits the validation span almost as well (0.84 % better than the "
         "baseline, against 0.88 %): string stiffening beats it by 0.04 %, under the 0.5 % an effect must "
@@ -118,28 +118,9 @@ def test_a_second_effect_and_its_rival_beside_the_first_are_said_against_the_sec
     from identification._report import _summary
     from identification._thresholds import SECOND_REL
 
-    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
-    report = {
-        "baseline": {"val_loss": 1.0, "val_nrmse": nrmse},
-        "final": {"val_loss": 0.46, "params": {"mu_s": 0.0616, "d": 0.0129}},
-        "warnings": [],
-    }
-    first = {
-        "effect": "strand_friction",
-        "params": {"mu_s": 0.0616},
-        "val_nrmse": {**nrmse, "f": 0.05},
-        "improvement": 0.527,
-        "accepted": True,
-        "second": False,
-    }
-    rival = {
-        "effect": "nonlinear_stiffness",
-        "params": {"kappa": 31.1},
-        "improvement": 0.0906,
-        "margin": margin,
-        "threshold": SECOND_REL,
-        "told_apart": margin > SECOND_REL,
-    }
+    report = _doc(1.0, 0.46, {"mu_s": 0.0616, "d": 0.0129})
+    first = _first("strand_friction", {"mu_s": 0.0616}, 0.527, "f")
+    rival = _rival("nonlinear_stiffness", {"kappa": 31.1}, 0.0906, margin, SECOND_REL)
     second = {**first, "effect": "sensor_delay", "params": {"d": 0.0129}, "improvement": 0.0945, "second": True}
     words = _summary(report, [], ("strand_friction", "sensor_delay"), [first, {**second, "rival": rival}], None, None)
     sentence = (
@@ -159,14 +140,9 @@ def test_a_correction_over_a_refitted_model_says_both_gains(source):
     summary says both shares, and which parameters moved."""
     from identification._report import _summary
 
-    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
     before = {"R": 9.7, "k_s": 4.0e4, "f_c": 0.30, "c_v": 2.3, "p0": 0.5}
     after = {"R": 9.71, "k_s": 4.1e4, "f_c": 0.455, "c_v": 4.4e-108, "p0": 0.9}
-    report = {
-        "baseline": {"val_loss": 1.18e-3, "val_nrmse": nrmse, "params": before},
-        "final": {"val_loss": 7.15e-4, "params": after},
-        "warnings": [],
-    }
+    report = _doc(1.18e-3, 7.15e-4, after, before)
     correction = {
         "gain": 0.194,
         "reference": {"adopted": True, "improvement": 0.248, "source": source},
@@ -213,12 +189,7 @@ def test_a_correction_under_its_margin_is_said_as_a_hint(gain, said):
     sentence, and one over the margin is accepted and said otherwise."""
     from identification._report import _summary
 
-    nrmse = {"theta": 0.1, "i": 0.1, "x": 0.1, "f": 0.1}
-    report = {
-        "baseline": {"val_loss": 8.87e-4, "val_nrmse": nrmse, "params": {}},
-        "final": {"val_loss": 8.87e-4, "params": {}},
-        "warnings": [],
-    }
+    report = _doc(8.87e-4, 8.87e-4, {}, {})
     group = {"active_range": [0.0054, 0.0119], "peak": 0.35, "unit": "N", "sign": -1.0, "variable": "x"}
     correction = {"gain": gain, "groups": {"load_friction": group}}
     words = _summary(report, [], (), [], correction, None)
