@@ -18,7 +18,8 @@ The functions of stages 2-4 are compiled in a background thread while the
 baseline is fitted (`_ahead.py`). Here: the pipeline and the locate step;
 one fitted model and how it is judged is `_stage.py`, the thresholds
 `_thresholds.py`, the learned correction's stage `_correction_stage.py`, the
-catalogue model under it `_withdraw.py`, the report and summary `_report.py`.
+catalogue model under it `_withdraw.py`, a named effect against its rival
+`_rival.py`, the report and summary `_report.py`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import tsa_jax as T
-from tsa_jax._effects import EFFECTS, effect_to_public
+from tsa_jax._effects import EFFECTS
 
 from . import _locate as L
 from ._ahead import Ahead, schedule
@@ -49,6 +50,7 @@ from ._fit import (
 )
 from ._fitlogs import BASELINE_FREE, models_for, start_values
 from ._report import _finding, _report
+from ._rival import against_rival, named_finding
 from ._stage import (
     EFFECT_PARAMS,
     Stage,
@@ -388,11 +390,11 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
 
     # not where a pair, a swap or a withdrawal followed the one compared
     if rival is not None and accepted == named_alone:
-        f = next(f for f in findings if f["effect"] == rival)
-        _against_rival(_named(findings, accepted[0]), singles[accepted], rival, singles[(rival,)], f["improvement"])
+        gain = named_finding(findings, rival)["improvement"]
+        against_rival(named_finding(findings, accepted[0]), singles[accepted], rival, singles[(rival,)], gain)
     if rival2 is not None and accepted == named_pair:
         e2 = next(f for f in findings if f["second"])["effect"]  # both refitted before any correction
-        _against_rival(_named(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)
+        against_rival(named_finding(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)
 
     if accepted and not final_corr:
         # the catalogue model is a solution of the training problem: its
@@ -522,36 +524,6 @@ def _leaders_together(models, datas, free, leaders, singles, base: Stage, train,
     if _physical(best.values, best.effects) and gains[0] > ACCEPT_REL + SECOND_REL and gains[1] > SECOND_REL:
         return best
     return None
-
-
-def _named(findings, effect: str, second: bool = False) -> dict:
-    """The finding of `effect`, the second's where `second`."""
-    return next(f for f in findings if f["effect"] == effect and f["second"] == second)
-
-
-def _against_rival(
-    finding, named: Stage, rival: str, other: Stage, improvement: float, threshold: float = ACCEPT_REL
-) -> None:
-    """Record on `finding`, the named effect's, how the model `named` compares
-    with `other`, the model with `rival` in its place, each refitted:
-    `margin` = 1 - L_named / L_other (validation losses), and whether it
-    clears `threshold`, the margin the effect had to clear to be accepted
-    (ACCEPT_REL for the first, SECOND_REL for a second, over the first alone);
-    under it this log cannot tell the two apart. `improvement` is the rival's
-    own, over what the named effect's gain is measured against. At the
-    detection limit two effects can fit a log equally well: blind run 32's
-    2.9 ms delay (true model 0.91 % better than the baseline) was named a
-    stiffening at +0.88 %, the delay refitted +0.84 %."""
-    margin = _gain(other.val, named.val)
-    finding["rival"] = {
-        "effect": rival,
-        "params": effect_to_public(rival, other.values),
-        "val_loss": other.val["val_loss"],
-        "improvement": improvement,
-        "margin": margin,
-        "threshold": threshold,
-        "told_apart": bool(margin > threshold),
-    }
 
 
 def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):
