@@ -126,10 +126,10 @@ def main(argv=None):
         "both_named_where_detectable": sum(c["both_named"] for c in detectable),
         "a_wrong_effect_named": sum(bool(c["wrong"]) for c in cases),
         "median_relative_size_error": float(np.median(errors)) if errors else None,
+        "max_relative_size_error": float(np.max(errors)) if errors else None,
         # over every effect named with a rival (the first's: the best other
         # leader; the second's: the best other pair beside the first)
         "rivals": _rivals(cases),
-        "max_relative_size_error": float(np.max(errors)) if errors else None,
     }
     print(json.dumps(summary, indent=1))
     doc = {
