@@ -390,10 +390,9 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
 
     # not where a pair, a swap or a withdrawal followed the one compared
     if rival is not None and accepted == named_alone:
-        gain = named_finding(findings, rival)["improvement"]
-        against_rival(named_finding(findings, accepted[0]), singles[accepted], rival, singles[(rival,)], gain)
+        against_rival(named_finding(findings, accepted[0]), singles[accepted], rival, singles[(rival,)], gains[rival])
     if rival2 is not None and accepted == named_pair:
-        e2 = next(f for f in findings if f["second"])["effect"]  # both refitted before any correction
+        # e2, the second as forward selection chose it; both refitted before any correction
         against_rival(named_finding(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)
 
     if accepted and not final_corr:
