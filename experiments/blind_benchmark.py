@@ -13,8 +13,8 @@ cable that pulls the load down above some height). `diagnose` sees only the
 log. Reported: the confusion matrix, top-1 accuracy per effect at moderate sizes
 (upper two thirds of the log range), false acceptance on controls, the median
 validation-loss reduction when an effect is present, the detection limit per
-effect (smallest size from which every larger one was named), how often one
-effect was named with a rival it does not beat by the acceptance margin, and for the
+effect (smallest size from which every larger one was named), how often a
+first effect was named with a rival it does not beat by the acceptance margin, and for the
 off-catalogue cases whether the mismatch was located (channel, region; how
 far the correction's region sets in from a cable's knee, and its overlap with a
 sticky stretch) and improved >= 30 % by the learned correction, beside what
@@ -102,7 +102,7 @@ def run_case(kind, rng, fraction=None, duration=60.0):
         "warnings": rep["warnings"],
         "baseline_start": rep["statistics"]["baseline_start"],
         "baseline_second_path": rep["statistics"]["baseline_second_path"],
-        # the first effect named against the best other refitted leader (None: no such rival)
+        # the first effect named against the best other refitted leader not named (None: no such rival)
         "rival": next(
             (f["rival"] for f in rep["findings"] if f["accepted"] and not f["second"] and "rival" in f), None
         ),
@@ -372,7 +372,7 @@ def summarise(cases, ss, args, wall, complete):
         "baseline_second_path_kept": sum(
             (c.get("baseline_second_path") or {}).get("kept") == "second path" for c in cases
         ),
-        # one effect named, its rival within the acceptance margin of it: the
+        # a first effect named, its rival within the acceptance margin of it: the
         # report says the log cannot tell them apart; how often the truth is
         # the one named, and how often the rival
         "rivals_not_told_apart": _rivals(cases),
@@ -512,7 +512,7 @@ def report(results):
     r = results.get("rivals_not_told_apart")
     if r:
         print(
-            f"one effect named with a rival it beats by more than the acceptance margin: {r['told_apart']}; "
+            f"a first effect named with a rival it beats by more than the acceptance margin: {r['told_apart']}; "
             f"by less (the report says the log cannot tell them apart): {r['cases']}, of which the truth "
             f"named {r['truth_named']}, the truth the rival {r['truth_the_rival']}"
         )

@@ -128,7 +128,7 @@ def main(argv=None):
         "median_relative_size_error": float(np.median(errors)) if errors else None,
         "max_relative_size_error": float(np.max(errors)) if errors else None,
         # over every effect named with a rival (the first's: the best other
-        # leader; the second's: the best other pair beside the first)
+        # leader not named; the second's: the best other pair beside the first)
         "rivals": _rivals(cases),
     }
     print(json.dumps(summary, indent=1))

@@ -239,10 +239,6 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     timing["refit_leaders_s"] = time.perf_counter() - t_refit
     if good:
         accepted = (max(good, key=lambda e: gains[e]),)
-    # the best other refitted leader, physical: what the first is measured against
-    rival = (
-        next((e for e in leaders if e not in accepted and _moved(singles[(e,)].values, e)), None) if accepted else None
-    )
     named_alone = accepted
     rival2 = named_pair = None
     for e in sorted(effects, key=lambda e: -gains[e]):
@@ -388,9 +384,14 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         final = stages[accepted]
         timing["withdraw_s"] = time.perf_counter() - t5
 
-    # not where a pair, a swap or a withdrawal followed the one compared
-    if rival is not None and accepted == named_alone:
-        against_rival(named_finding(findings, accepted[0]), singles[accepted], rival, singles[(rival,)], gains[rival])
+    # The first against the best other refitted leader, physical and not named
+    # (a second effect can be the leader that fitted next best alone): not
+    # where leaders were named together, or a swap or a withdrawal replaced it.
+    if named_alone and named_alone[0] in accepted and accepted in (named_alone, named_pair):
+        rival = next((e for e in leaders if e not in accepted and _moved(singles[(e,)].values, e)), None)
+        if rival is not None:
+            st = singles[(rival,)]
+            against_rival(named_finding(findings, named_alone[0]), singles[named_alone], rival, st, gains[rival])
     if rival2 is not None and accepted == named_pair:
         # e2, the second as forward selection chose it; both refitted before any correction
         against_rival(named_finding(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)

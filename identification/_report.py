@@ -88,7 +88,8 @@ def _params_words(params: dict) -> str:
 
 def untold_rival(finding: dict) -> str | None:
     """The rival an accepted finding is not told apart from (`rival`, set by
-    the diagnosis where one effect is named), or None."""
+    the diagnosis for a first effect chosen alone and for a second chosen
+    beside it), or None."""
     r = finding.get("rival")
     return r["effect"] if finding["accepted"] and r and not r["told_apart"] else None
 
@@ -468,9 +469,12 @@ def _moved_words(before: dict, after: dict, most: int = 3, rel: float = 0.05) ->
 
 def _rival_words(f, findings) -> str:
     """The named effect's rival, where this log cannot tell them apart (for a
-    second effect: the rival beside the first)."""
+    second effect: the rival beside the first; for a first where a second is
+    named: the two alone)."""
     r = f["rival"]
     rival, over, must = _capital(_NAMED[r["effect"]]), "the baseline", "an effect"
+    if not f["second"] and any(g["accepted"] and g["second"] for g in findings):
+        rival = f"Alone, {_NAMED[r['effect']]}"
     if f["second"]:
         first = _NAMED[next(g["effect"] for g in findings if g["accepted"] and not g["second"])]
         rival, over, must = f"Beside {first}, {_NAMED[r['effect']]}", f"{first} alone", "a second effect"

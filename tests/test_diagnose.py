@@ -153,7 +153,9 @@ def test_a_third_screened_candidate_is_refitted_and_can_be_named_first():
     (+18.6 %). With two leaders refitted, it never was, and the delay alone was
     named. Refitted, it predicts 53 % better than the baseline and is named
     first, the delay second, both at their sizes; the second is measured
-    against the best other pair beside the first, on SECOND_REL."""
+    against the best other pair beside the first, on SECOND_REL, and the first
+    keeps its own rival: the best other refitted leader not named (the
+    stiffening; the delay, which refitted next best alone, is the second)."""
     log, _ = blind_log(PAIR9_CASE6)
     report = diagnose_log(log, "pair9_case6.csv", progress=False)
     assert report["final"]["effects"] == ["strand_friction", "sensor_delay"], report["summary"]
@@ -166,6 +168,15 @@ def test_a_third_screened_candidate_is_refitted_and_can_be_named_first():
     assert r["effect"] not in report["final"]["effects"] and r["threshold"] == SECOND_REL
     assert r["margin"] == pytest.approx(1 - second["val_loss"] / r["val_loss"], rel=1e-12)
     assert r["told_apart"] == (r["margin"] > SECOND_REL)
+    first = next(f for f in report["findings"] if f["accepted"] and not f["second"])
+    others = [f for f in report["findings"] if not f["second"] and f["refitted"] and f is not first]
+    r = first["rival"]
+    assert r["effect"] == "nonlinear_stiffness" and r["threshold"] == ACCEPT_REL
+    assert (
+        r["effect"]
+        == max((f for f in others if f["effect"] != "sensor_delay"), key=lambda f: f["improvement"])["effect"]
+    )
+    assert r["margin"] == pytest.approx(1 - first["val_loss"] / r["val_loss"], rel=1e-12) and r["told_apart"]
 
 
 def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again(monkeypatch):

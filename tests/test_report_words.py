@@ -132,6 +132,28 @@ def test_a_second_effect_and_its_rival_beside_the_first_are_said_against_the_sec
     assert "cannot tell" not in _summary(report, [], ("strand_friction", "sensor_delay"), [first, second], None, None)
 
 
+@pytest.mark.parametrize("improvement, margin, said", [(0.525, 0.0042, True), (0.512, 0.0307, False)])
+def test_a_first_effects_rival_where_a_second_is_named_is_said_of_the_two_alone(improvement, margin, said):
+    """Where a second effect follows the first, the first keeps its rival, the
+    best other refitted leader not named: both alone against the baseline, on
+    ACCEPT_REL. The summary says it of the two alone."""
+    from identification._report import _summary
+    from identification._thresholds import ACCEPT_REL
+
+    report = _doc(1.0, 0.46, {"mu_s": 0.0616, "d": 0.0129})
+    rival = _rival("nonlinear_stiffness", {"kappa": 31.1}, improvement, margin, ACCEPT_REL)
+    first = _first("strand_friction", {"mu_s": 0.0616}, 0.527, "f")
+    second = {**first, "effect": "sensor_delay", "params": {"d": 0.0129}, "improvement": 0.0945, "second": True}
+    words = _summary(report, [], ("strand_friction", "sensor_delay"), [{**first, "rival": rival}, second], None, None)
+    sentence = (
+        f"Alone, string stiffening (kappa = 31.1 1/m) fits the validation span almost as well ({100 * improvement:.3g} "
+        f"% better than the baseline, against 52.7 %): strand friction beats it by {100 * margin:.2g} %, under the "
+        "0.5 % an effect must gain, so this log cannot tell the two apart."
+    )
+    assert (sentence in words) == said, words
+    assert "cannot tell" not in _summary(report, [], ("strand_friction", "sensor_delay"), [first, second], None, None)
+
+
 @pytest.mark.parametrize("source", ["correction fit, weights zeroed", "catalogue refit"])
 def test_a_correction_over_a_refitted_model_says_both_gains(source):
     """Blind run 32's sticky stretch: the loss fell 39 % from the baseline, of
