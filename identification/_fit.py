@@ -40,6 +40,13 @@ WARMUP_STEPS = 10  # with `FitModel.hold_first` held, before everything is free
 # 5.4; on blind run 31's case 9 the nominal start's was 0.064 likelier.
 START_TIE = 1e-3
 START_NAMES = ("given", "equation error")  # `fit`'s start candidates, in order
+# A log parameter started under this fraction of its scale is also descended
+# from its scale (`fit`): in z = log p its Jacobian column scales with p, so
+# from near zero it does not come back. Blind run 34's case 36: the baseline,
+# motor Coulomb friction missing, fitted c_v 0.0018 N s/m; refitted with the
+# friction from there, 0.00012 (c_s 15.6, true 4.98); from 1 N s/m, 1.86 at a
+# lower loss (true 1.84; the fit of the whole log, 1.88 +- 0.20).
+COLLAPSED = 1e-2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -571,6 +578,21 @@ def fit(
     for t in tried[1:]:
         if _finite(t[0]) and not kept[0] - t[0] <= START_TIE:  # NaN: the first not finite
             kept = t
+    revived = None
+    low = _collapsed(specs, free, problem.mask, candidates[kept[1]]) if y0 is None else []
+    if low:
+        again = {**candidates[kept[1]], **{n: specs[n].scale for n in low}}
+        lab = f"{label} ({', '.join(low)} from {'its' if len(low) == 1 else 'their'} scale)"
+        run = _descend(
+            models, problem, free, initial_point(problem, again), sigma0, quanta, options, lab, t0, win, True
+        )
+        first = kept[0] if kept[0] is not None else profile_nll(kept[2][0], kept[2][1], win.log, kept[2][2], quanta)
+        nll = profile_nll(run[0], run[1], win.log, run[2], quanta)
+        # the likelier, however little: a descent that stopped at a bound of its coordinates is not an optimum
+        better = _finite(nll) and not (_finite(first) and first <= nll)
+        revived = {"params": low, "nll": nll, "nll_without": first, "kept": bool(better)}
+        if better:
+            kept = (nll, kept[1], run)
     _, j, (problem, y, sigma, loss, steps, ok) = kept
     vals = values_of(problem, y[0])
     _, per_log = simulate_windows(problem, y[0], y[1])
@@ -596,5 +618,17 @@ def fit(
             "scores": scores,
             "values": candidates[j],
             **({"nll": {START_NAMES[t[1]]: t[0] for t in tried}} if len(tried) > 1 else {}),
+            **({"revived": revived} if revived else {}),
         },
     )
+
+
+def _collapsed(specs, free, mask, values) -> list[str]:
+    """The free log parameters (not held by `mask`) that `values` has under
+    COLLAPSED of their scale."""
+    on = np.asarray(mask) > 0
+    return [
+        n
+        for k, n in enumerate(free)
+        if on[k] and specs[n].transform == "log" and values[n] < COLLAPSED * specs[n].scale
+    ]

@@ -193,3 +193,39 @@ def test_a_lag_read_as_a_soft_string_does_not_choose_the_baseline():
     assert delay.values["d"] == pytest.approx(truth["d"], rel=0.03)
     assert delay.values["k_s"] == pytest.approx(truth["k_s"], rel=0.2)
     assert delay.values["K_t"] == pytest.approx(truth["K_t"], rel=0.03)
+
+
+@pytest.fixture(scope="module")
+def log_20s():
+    log, doc = generate(SynthConfig(rig=RIG, duration_s=20.0, seed=3))
+    return log, doc["params"]
+
+
+def test_a_log_parameter_started_near_zero_is_also_descended_from_its_scale(log_20s, monkeypatch):
+    """In z = log p a parameter's Jacobian column scales with p: from c_v =
+    2e-4 N s/m (true 1) the fit stays there. Under COLLAPSED of its scale it is
+    also descended from its scale, and that optimum is kept where it is the
+    likelier (here, c_v 0.76); where it is not, the first is."""
+    log, truth = log_20s
+    models, datas = models_for([log])
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    start = {**start_values([log]), "c_v": 2e-4}
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False, equation_error_start=False)
+    both = fit(models, datas, free, start, opts)
+    with monkeypatch.context() as m:
+        m.setattr(F, "COLLAPSED", 0.0)
+        stuck = fit(models, datas, free, start, opts)
+    assert stuck.values["c_v"] < 1e-3 * truth["c_v"] and "revived" not in stuck.start
+    revived = both.start["revived"]
+    assert revived["params"] == ["c_v"] and revived["kept"] and revived["nll"] < revived["nll_without"]
+    quanta = np.stack([d.quanta for d in datas])
+    assert revived["nll_without"] == pytest.approx(
+        profile_nll(stuck.problem, stuck.solution, stuck.windows.log, stuck.sigma, quanta), rel=1e-9
+    )
+    assert both.values["c_v"] == pytest.approx(truth["c_v"], rel=0.5) and both.loss < stuck.loss
+    # not the likelier: the first descent's optimum stays
+    calls = iter((0.0, 1e-9))
+    monkeypatch.setattr(F, "profile_nll", lambda *a: next(calls))
+    kept = fit(models, datas, free, start, opts)
+    assert not kept.start["revived"]["kept"]
+    np.testing.assert_allclose(np.asarray(kept.solution[0]), np.asarray(stuck.solution[0]), rtol=1e-9)
