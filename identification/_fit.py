@@ -40,9 +40,9 @@ WARMUP_STEPS = 10  # with `FitModel.hold_first` held, before everything is free
 # 5.4; on blind run 31's case 9 the nominal start's was 0.064 likelier.
 START_TIE = 1e-3
 START_NAMES = ("given", "equation error")  # `fit`'s start candidates, in order
-# A log parameter started under this fraction of its scale is also descended
-# from its scale (`fit`): in z = log p its Jacobian column scales with p, so
-# from near zero it does not come back. Blind run 34's case 36: the baseline,
+# A log parameter started under this fraction of its scale, and still there at
+# the optimum, is descended again from its scale (`fit`): in z = log p its
+# Jacobian column scales with p, so from near zero it does not come back. Blind run 34's case 36: the baseline,
 # motor Coulomb friction missing, fitted c_v 0.0018 N s/m; refitted with the
 # friction from there, 0.00012 (c_s 15.6, true 4.98); from 1 N s/m, 1.86 at a
 # lower loss (true 1.84; the fit of the whole log, 1.88 +- 0.20).
@@ -580,12 +580,14 @@ def fit(
             kept = t
     revived = None
     low = _collapsed(specs, free, problem.mask, candidates[kept[1]]) if y0 is None else []
+    end = {n: float(v) for n, v in values_of(problem, kept[2][1][0]).items()}
+    low = [n for n in low if end[n] < COLLAPSED * specs[n].scale]  # still there at the optimum
     if low:
-        again = {**candidates[kept[1]], **{n: specs[n].scale for n in low}}
+        # from that optimum, these at their scale (the string and guide held
+        # no longer: the motor's constants have moved already)
+        z = initial_point(problem, {**end, **{n: specs[n].scale for n in low}})[0]
         lab = f"{label} ({', '.join(low)} from {'its' if len(low) == 1 else 'their'} scale)"
-        run = _descend(
-            models, problem, free, initial_point(problem, again), sigma0, quanta, options, lab, t0, win, True
-        )
+        run = _descend(models, problem, free, (z, kept[2][1][1]), sigma0, quanta, options, lab, t0, win, False)
         first = kept[0] if kept[0] is not None else profile_nll(kept[2][0], kept[2][1], win.log, kept[2][2], quanta)
         nll = profile_nll(run[0], run[1], win.log, run[2], quanta)
         # the likelier, however little: a descent that stopped at a bound of its coordinates is not an optimum
