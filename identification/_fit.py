@@ -42,10 +42,11 @@ START_TIE = 1e-3
 START_NAMES = ("given", "equation error")  # `fit`'s start candidates, in order
 # A log parameter started under this fraction of its scale, and still there at
 # the optimum, is descended again from its scale (`fit`): in z = log p its
-# Jacobian column scales with p, so from near zero it does not come back. Blind run 34's case 36: the baseline,
-# motor Coulomb friction missing, fitted c_v 0.0018 N s/m; refitted with the
-# friction from there, 0.00012 (c_s 15.6, true 4.98); from 1 N s/m, 1.86 at a
-# lower loss (true 1.84; the fit of the whole log, 1.88 +- 0.20).
+# Jacobian column scales with p, so from near zero it does not come back.
+# Blind run 34's case 36: the baseline, motor Coulomb friction missing, fitted
+# c_v 0.0018 N s/m; refitted with the friction from there, 0.00012 (c_s 15.6,
+# true 4.98); revived, 1.95 at a lower loss (true 1.84; the fit of the whole
+# log, 1.88 +- 0.20).
 COLLAPSED = 1e-2
 
 

@@ -203,9 +203,10 @@ def log_20s():
 
 def test_a_log_parameter_started_near_zero_is_also_descended_from_its_scale(log_20s, monkeypatch):
     """In z = log p a parameter's Jacobian column scales with p: from c_v =
-    2e-4 N s/m (true 1) the fit stays there. Under COLLAPSED of its scale it is
-    also descended from its scale, and that optimum is kept where it is the
-    likelier (here, c_v 0.76); where it is not, the first is."""
+    2e-4 N s/m (true 1) the fit stays there. Started under COLLAPSED of its
+    scale and still there at the optimum, it is descended again from that
+    optimum with it at its scale, and that optimum is kept where it is the
+    likelier; where it is not, the first is."""
     log, truth = log_20s
     models, datas = models_for([log])
     free = tuple(n for n in BASELINE_FREE if n != "L_a")
