@@ -591,9 +591,19 @@ def fit(
         run = _descend(models, problem, free, (z, kept[2][1][1]), sigma0, quanta, options, lab, t0, win, False)
         first = kept[0] if kept[0] is not None else profile_nll(kept[2][0], kept[2][1], win.log, kept[2][2], quanta)
         nll = profile_nll(run[0], run[1], win.log, run[2], quanta)
-        # the likelier, however little: a descent that stopped at a bound of its coordinates is not an optimum
-        better = _finite(nll) and not (_finite(first) and first <= nll)
-        revived = {"params": low, "nll": nll, "nll_without": first, "kept": bool(better)}
+        again = {n: float(v) for n, v in values_of(run[0], run[1][0]).items()}
+        back = [n for n in low if again[n] >= COLLAPSED * specs[n].scale]
+        # The likelier, however little (a descent that stopped at a bound of its
+        # coordinates is not an optimum), where one of them came back. Else the
+        # descent found another point of the same degenerate region: a
+        # stiffening that stood in for radius growth had a quadratic string
+        # (k_s 291 N/m, kappa 672 1/m); beside asymmetric friction, from k_s
+        # 4e4 its refit went to k_s 7.7 and kappa 9660, likelier on the
+        # training span and no longer better than the stiffening alone on the
+        # validation span, so the pair that the radius growth replaces beside
+        # the asymmetry was not taken (test_diagnose.py).
+        better = bool(back) and _finite(nll) and not (_finite(first) and first <= nll)
+        revived = {"params": low, "came_back": back, "nll": nll, "nll_without": first, "kept": bool(better)}
         if better:
             kept = (nll, kept[1], run)
     _, j, (problem, y, sigma, loss, steps, ok) = kept

@@ -206,7 +206,7 @@ def test_a_log_parameter_started_near_zero_is_also_descended_from_its_scale(log_
     2e-4 N s/m (true 1) the fit stays there. Started under COLLAPSED of its
     scale and still there at the optimum, it is descended again from that
     optimum with it at its scale, and that optimum is kept where it is the
-    likelier; where it is not, the first is."""
+    likelier and it came back; where it is not the likelier, the first is."""
     log, truth = log_20s
     models, datas = models_for([log])
     free = tuple(n for n in BASELINE_FREE if n != "L_a")
@@ -218,7 +218,8 @@ def test_a_log_parameter_started_near_zero_is_also_descended_from_its_scale(log_
         stuck = fit(models, datas, free, start, opts)
     assert stuck.values["c_v"] < 1e-3 * truth["c_v"] and "revived" not in stuck.start
     revived = both.start["revived"]
-    assert revived["params"] == ["c_v"] and revived["kept"] and revived["nll"] < revived["nll_without"]
+    assert revived["params"] == revived["came_back"] == ["c_v"] and revived["kept"]
+    assert revived["nll"] < revived["nll_without"]
     quanta = np.stack([d.quanta for d in datas])
     assert revived["nll_without"] == pytest.approx(
         profile_nll(stuck.problem, stuck.solution, stuck.windows.log, stuck.sigma, quanta), rel=1e-9
