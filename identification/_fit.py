@@ -580,32 +580,10 @@ def fit(
         if _finite(t[0]) and not kept[0] - t[0] <= START_TIE:  # NaN: the first not finite
             kept = t
     revived = None
-    low = _collapsed(specs, free, problem.mask, candidates[kept[1]]) if y0 is None else []
-    end = {n: float(v) for n, v in values_of(problem, kept[2][1][0]).items()}
-    low = [n for n in low if end[n] < COLLAPSED * specs[n].scale]  # still there at the optimum
-    if low:
-        # from that optimum, these at their scale (the string and guide held
-        # no longer: the motor's constants have moved already)
-        z = initial_point(problem, {**end, **{n: specs[n].scale for n in low}})[0]
-        lab = f"{label} ({', '.join(low)} from {'its' if len(low) == 1 else 'their'} scale)"
-        run = _descend(models, problem, free, (z, kept[2][1][1]), sigma0, quanta, options, lab, t0, win, False)
-        first = kept[0] if kept[0] is not None else profile_nll(kept[2][0], kept[2][1], win.log, kept[2][2], quanta)
-        nll = profile_nll(run[0], run[1], win.log, run[2], quanta)
-        again = {n: float(v) for n, v in values_of(run[0], run[1][0]).items()}
-        back = [n for n in low if again[n] >= COLLAPSED * specs[n].scale]
-        # The likelier, however little (a descent that stopped at a bound of its
-        # coordinates is not an optimum), where one of them came back. Else the
-        # descent found another point of the same degenerate region: a
-        # stiffening that stood in for radius growth had a quadratic string
-        # (k_s 291 N/m, kappa 672 1/m); beside asymmetric friction, from k_s
-        # 4e4 its refit went to k_s 7.7 and kappa 9660, likelier on the
-        # training span and no longer better than the stiffening alone on the
-        # validation span, so the pair that the radius growth replaces beside
-        # the asymmetry was not taken (test_diagnose.py).
-        better = bool(back) and _finite(nll) and not (_finite(first) and first <= nll)
-        revived = {"params": low, "came_back": back, "nll": nll, "nll_without": first, "kept": bool(better)}
-        if better:
-            kept = (nll, kept[1], run)
+    if y0 is None:
+        kept, revived = _revive(
+            models, problem, free, specs, candidates[kept[1]], kept, sigma0, quanta, options, label, t0, win
+        )
     _, j, (problem, y, sigma, loss, steps, ok) = kept
     vals = values_of(problem, y[0])
     _, per_log = simulate_windows(problem, y[0], y[1])
@@ -636,6 +614,40 @@ def fit(
     )
 
 
+def _revive(models, problem: Problem, free, specs, start, kept, sigma, quanta, options, label, t0, win):
+    """The free log parameters `start` had under COLLAPSED of their scale and
+    the optimum `kept` (its nll, start index, `_descend`'s result) still has
+    there, descended again from that optimum with them at their scale (no
+    warm-up: the motor's constants have moved already). Returns the kept
+    descent, that one's where it is the likelier and one of them came back,
+    and the record (None: nothing revived)."""
+    low = _collapsed(specs, free, problem.mask, start)
+    end = values_of(problem, kept[2][1][0]) if low else {}
+    still = _collapsed(specs, free, problem.mask, end) if low else []
+    low = [n for n in low if n in still]
+    if not low:
+        return kept, None
+    z = initial_point(problem, {**{n: float(v) for n, v in end.items()}, **{n: specs[n].scale for n in low}})[0]
+    lab = f"{label} ({', '.join(low)} from {'its' if len(low) == 1 else 'their'} scale)"
+    run = _descend(models, problem, free, (z, kept[2][1][1]), sigma, quanta, options, lab, t0, win, False)
+    first = kept[0] if kept[0] is not None else profile_nll(kept[2][0], kept[2][1], win.log, kept[2][2], quanta)
+    nll = profile_nll(run[0], run[1], win.log, run[2], quanta)
+    again = values_of(run[0], run[1][0])
+    back = [n for n in low if float(again[n]) >= COLLAPSED * specs[n].scale]
+    # The likelier, however little (a descent that stopped at a bound of its
+    # coordinates is not an optimum), where one of them came back. Else the
+    # descent found another point of the same degenerate region: a stiffening
+    # that stood in for radius growth had a quadratic string (k_s 291 N/m,
+    # kappa 672 1/m); beside asymmetric friction, from k_s 4e4 its refit went
+    # to k_s 7.7 and kappa 9660, likelier on the training span and no longer
+    # better than the stiffening alone on the validation span, so the pair
+    # that the radius growth replaces beside the asymmetry was not taken
+    # (test_diagnose.py).
+    better = bool(back) and _finite(nll) and not (_finite(first) and first <= nll)
+    revived = {"params": low, "came_back": back, "nll": nll, "nll_without": first, "kept": bool(better)}
+    return ((nll, kept[1], run) if better else kept), revived
+
+
 def _collapsed(specs, free, mask, values) -> list[str]:
     """The free log parameters (not held by `mask`) that `values` has under
     COLLAPSED of their scale."""
@@ -643,5 +655,5 @@ def _collapsed(specs, free, mask, values) -> list[str]:
     return [
         n
         for k, n in enumerate(free)
-        if on[k] and specs[n].transform == "log" and values[n] < COLLAPSED * specs[n].scale
+        if on[k] and specs[n].transform == "log" and float(values[n]) < COLLAPSED * specs[n].scale
     ]

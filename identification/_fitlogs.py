@@ -136,7 +136,7 @@ def params_document(result: FitResult) -> dict:
         "start": result.start.get("chosen"),
         # each start's likelihood per sample, noise levels profiled out (null: one start descended)
         "start_nll": result.start.get("nll"),
-        # log parameters the start had near zero, descended again from their scale (null: none)
+        # log parameters the start and the optimum had near zero, descended again from their scale (null: none)
         "revived": result.start.get("revived"),
         "second_path": result.second_path,
     }

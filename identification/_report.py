@@ -473,11 +473,11 @@ def _rival_words(f, findings) -> str:
     named: the two alone)."""
     r = f["rival"]
     rival, over, must = _capital(_NAMED[r["effect"]]), "the baseline", "an effect"
-    if not f["second"] and any(g["accepted"] and g["second"] for g in findings):
-        rival = f"Alone, {_NAMED[r['effect']]}"
     if f["second"]:
         first = _NAMED[next(g["effect"] for g in findings if g["accepted"] and not g["second"])]
         rival, over, must = f"Beside {first}, {_NAMED[r['effect']]}", f"{first} alone", "a second effect"
+    elif any(g["accepted"] and g["second"] for g in findings):
+        rival = f"Alone, {_NAMED[r['effect']]}"
     return (
         f"{rival} ({_params_words(r['params'])}) fits the validation span almost as well "
         f"({100 * r['improvement']:.3g} % better than {over}, against {100 * f['improvement']:.3g} %): "

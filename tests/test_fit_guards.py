@@ -201,7 +201,7 @@ def log_20s():
     return log, doc["params"]
 
 
-def test_a_log_parameter_started_near_zero_is_also_descended_from_its_scale(log_20s, monkeypatch):
+def test_a_log_parameter_stuck_near_zero_is_descended_again_from_its_scale(log_20s, monkeypatch):
     """In z = log p a parameter's Jacobian column scales with p: from c_v =
     2e-4 N s/m (true 1) the fit stays there. Started under COLLAPSED of its
     scale and still there at the optimum, it is descended again from that
