@@ -143,7 +143,11 @@ def _fit_correction(
     train, _ = reweight(pk, y, np.zeros(pk.weight.shape[0], int), np.asarray(sigma), cp.quanta)
     train = eqx.tree_at(lambda q: q.mask, train, cp.train.mask)
     what = f"the correction ({groups[k]}, reweighted)"
-    _, y, _ = _full_refit(train, masks[k], y, opts, "correction reweighted", what)
+    # Revived (`fit`'s revival): the catalogue model's c_v, taken to near zero
+    # by the missing mechanism, stayed there under the correction (blind run
+    # 34's cables and a sticky stretch: 0 N s/m, true 1.31, 0.81, 0.77);
+    # revived, 2.54, 0.12 and 0.89 at lower sums of squares.
+    _, y, _ = _full_refit(train, masks[k], y, opts, "correction reweighted", what, revive=True)
     cp = dataclasses.replace(cp, train=train)
     full = _validation(cp.val, y[0], masks[k])
     gain_full = _gain(final.val, full)

@@ -582,7 +582,7 @@ def fit(
     revived = None
     if y0 is None:
         kept, revived = _revive(
-            models, problem, free, specs, candidates[kept[1]], kept, sigma0, quanta, options, label, t0, win
+            models, problem, free, candidates[kept[1]], kept, sigma0, quanta, options, label, t0, win
         )
     _, j, (problem, y, sigma, loss, steps, ok) = kept
     vals = values_of(problem, y[0])
@@ -614,26 +614,26 @@ def fit(
     )
 
 
-def _revive(models, problem: Problem, free, specs, start, kept, sigma, quanta, options, label, t0, win):
+def _revive(models, problem: Problem, free, start, kept, sigma, quanta, options, label, t0, win):
     """The free log parameters `start` had under COLLAPSED of their scale and
     the optimum `kept` (its nll, start index, `_descend`'s result) still has
     there, descended again from that optimum with them at their scale (no
     warm-up: the motor's constants have moved already). Returns the kept
     descent, that one's where it is the likelier and one of them came back,
     and the record (None: nothing revived)."""
-    low = _collapsed(specs, free, problem.mask, start)
+    low = _collapsed(problem, start)
     end = values_of(problem, kept[2][1][0]) if low else {}
-    still = _collapsed(specs, free, problem.mask, end) if low else []
+    still = _collapsed(problem, end) if low else []
     low = [n for n in low if n in still]
     if not low:
         return kept, None
-    z = initial_point(problem, {**{n: float(v) for n, v in end.items()}, **{n: specs[n].scale for n in low}})[0]
+    z = at_scale(problem, kept[2][1][0], low)
     lab = f"{label} ({', '.join(low)} from {'its' if len(low) == 1 else 'their'} scale)"
     run = _descend(models, problem, free, (z, kept[2][1][1]), sigma, quanta, options, lab, t0, win, False)
     first = kept[0] if kept[0] is not None else profile_nll(kept[2][0], kept[2][1], win.log, kept[2][2], quanta)
     nll = profile_nll(run[0], run[1], win.log, run[2], quanta)
     again = values_of(run[0], run[1][0])
-    back = [n for n in low if float(again[n]) >= COLLAPSED * specs[n].scale]
+    back = came_back(problem, again, low)
     # The likelier, however little (a descent that stopped at a bound of its
     # coordinates is not an optimum), where one of them came back. Else the
     # descent found another point of the same degenerate region: a stiffening
@@ -648,12 +648,28 @@ def _revive(models, problem: Problem, free, specs, start, kept, sigma, quanta, o
     return ((nll, kept[1], run) if better else kept), revived
 
 
-def _collapsed(specs, free, mask, values) -> list[str]:
-    """The free log parameters (not held by `mask`) that `values` has under
-    COLLAPSED of their scale."""
-    on = np.asarray(mask) > 0
+def _collapsed(problem: Problem, values) -> list[str]:
+    """The free log parameters of `problem` (not held by its mask) that
+    `values` has under COLLAPSED of their scale."""
+    on = np.asarray(problem.mask) > 0
     return [
         n
-        for k, n in enumerate(free)
-        if on[k] and specs[n].transform == "log" and float(values[n]) < COLLAPSED * specs[n].scale
+        for k, (n, c) in enumerate(zip(problem.free, problem.coords, strict=True))
+        if on[k] and c[0] == "log" and float(values[n]) < COLLAPSED * c[1]
     ]
+
+
+def came_back(problem: Problem, values, names) -> list[str]:
+    """Those of `names` that `values` has at COLLAPSED of their scale or above
+    (a NaN has not come back)."""
+    scale = dict(zip(problem.free, (c[1] for c in problem.coords), strict=True))
+    return [n for n in names if float(values[n]) >= COLLAPSED * scale[n]]
+
+
+def at_scale(problem: Problem, z, names):
+    """`z` with the coordinates of `names` at their parameter's scale."""
+    out = np.array(z)
+    for n in names:
+        j = problem.free.index(n)
+        out[j] = _to_coord(problem.coords[j][1], problem.coords[j])
+    return jnp.asarray(out, jnp.asarray(z).dtype)

@@ -17,8 +17,11 @@ from tsa_jax._effects import EFFECTS, effect_to_public
 
 from ._fit import (
     Problem,
+    _collapsed,
     _minimise,
+    at_scale,
     build_problem,
+    came_back,
     fit,
     predict,
     profile_nll,
@@ -127,15 +130,29 @@ def _problems(models, datas, free, values, options, n_train, n, mask, sigma, col
     return weigh(train), win_t.start, weigh(val), win_v.start
 
 
-def _full_refit(problem: Problem, mask, y0, opts, label: str, what: str):
+def _full_refit(problem: Problem, mask, y0, opts, label: str, what: str, revive: bool = False):
     """CORRECTION_STEPS Levenberg-Marquardt steps of `problem` under `mask` from
     `y0`, window states free: the problem (masked), its solution `(z, nu)` and
-    the sum of squares there."""
+    the sum of squares there. With `revive`, a free log parameter that `y0` had
+    under COLLAPSED of its scale and the refit still has is refitted once more
+    from its scale, as `fit` does; that refit is kept where its sum of squares
+    is the lower and one of them came back."""
     p = eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask))
+    y, ssq = _steps(p, y0, opts, label, what)
+    low = _collapsed(p, values_of(p, y0[0])) if revive else []
+    low = [n for n in low if n in _collapsed(p, values_of(p, y[0]))]
+    if low:
+        again, ssq2 = _steps(p, (at_scale(p, y[0], low), y[1]), opts, f"{label} ({', '.join(low)} from scale)", what)
+        if came_back(p, values_of(p, again[0]), low) and float(ssq2) < float(ssq):
+            y, ssq = again, ssq2
+    return p, y, ssq
+
+
+def _steps(p: Problem, y0, opts, label: str, what: str):
     progress = Progress(label, CORRECTION_STEPS, opts.progress)
     y, ssq, steps, _ = _minimise(p, y0, dataclasses.replace(opts, max_steps=CORRECTION_STEPS), progress)
     progress.close(f"{what} refitted with window states free: sum of squares {ssq:.6g} after {steps} steps")
-    return p, y, ssq
+    return y, ssq
 
 
 def _stage(effects, train: Problem, val: Problem, mask, z, nu) -> Stage:

@@ -10,6 +10,7 @@ import pytest
 from blind_cases import RUN31_CASE9, blind_log
 
 import identification._fit as F
+import identification._stage as S
 from identification._fit import (
     DEFAULT_OPTIONS,
     START_TIE,
@@ -231,3 +232,34 @@ def test_a_log_parameter_stuck_near_zero_is_descended_again_from_its_scale(log_2
     kept = fit(models, datas, free, start, opts)
     assert not kept.start["revived"]["kept"]
     np.testing.assert_allclose(np.asarray(kept.solution[0]), np.asarray(stuck.solution[0]), rtol=1e-9)
+
+
+def test_a_full_refit_revives_a_log_parameter_it_started_near_zero(log_20s, monkeypatch):
+    """The learned correction's refits (`_full_refit`, Levenberg-Marquardt with
+    window states free) start from the catalogue model, whose c_v can sit near
+    zero. With `revive`, a log parameter started under COLLAPSED of its scale and
+    still there is refitted from its scale: kept where the sum of squares is
+    the lower and it came back; else, and without `revive`, the first refit.
+    The catalogue model here: the 20 s log's fit from c_v 2e-4 without revival."""
+    log, truth = log_20s
+    models, datas = models_for([log])
+    free = tuple(n for n in BASELINE_FREE if n != "L_a")
+    start = {**start_values([log]), "c_v": 2e-4}
+    opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False, equation_error_start=False)
+    with monkeypatch.context() as m:  # the catalogue model: c_v stuck near zero
+        m.setattr(F, "COLLAPSED", 0.0)
+        catalogue = fit(models, datas, free, start, opts)
+    problem, y0 = catalogue.problem, catalogue.solution
+    mask = np.ones(len(free))
+    _, stuck, ssq = S._full_refit(problem, mask, y0, opts, "refit", "the model")
+    p, back, ssq_back = S._full_refit(problem, mask, y0, opts, "refit", "the model", revive=True)
+    j = free.index("c_v")
+    assert float(F.values_of(p, stuck[0])["c_v"]) < 1e-3 * truth["c_v"]
+    assert float(F.values_of(p, back[0])["c_v"]) == pytest.approx(truth["c_v"], rel=0.5)
+    assert float(ssq_back) < float(ssq)
+    # not come back: the first refit stays, to the last digit
+    monkeypatch.setattr(S, "came_back", lambda *a: [])
+    _, kept, ssq_kept = S._full_refit(problem, mask, y0, opts, "refit", "the model", revive=True)
+    assert float(ssq_kept) == float(ssq)
+    np.testing.assert_array_equal(np.asarray(kept[0]), np.asarray(stuck[0]))
+    assert kept[0][j] == stuck[0][j]
