@@ -210,11 +210,11 @@ def _catalogue_coords(p: Problem, z, train: Problem):
 
 def _refit_without_weights(corr, final: Stage, effects, train, val, opts, say) -> Stage:
     """The model with `effects`, no correction, refitted on the correction's
-    problem from the catalogue solution: window states free, CORRECTION_STEPS steps."""
+    problem from the catalogue solution: window states free, CORRECTION_STEPS
+    steps, a log parameter left near zero revived as the correction's is."""
     mask = np.concatenate([_mask(train.free, effects), np.zeros(len(corr["mask"]) - len(train.free))])
-    p, y, _ = _full_refit(
-        corr["train"], mask, (jnp.asarray(corr["z0"]), final.y[1]), opts, "catalogue refit", "the catalogue model"
-    )
+    y0 = (jnp.asarray(corr["z0"]), final.y[1])
+    p, y, _ = _full_refit(corr["train"], mask, y0, opts, "catalogue refit", "the catalogue model", revive=True)
     refit = _stage(effects, train, val, _mask(train.free, effects), _catalogue_coords(p, y[0], train), y[1])
     say(f"{'+'.join(effects) or 'baseline'} refitted the same way: {100 * _gain(final.val, refit.val):+.1f} %")
     return refit
