@@ -35,7 +35,7 @@ import scenarios  # noqa: E402
 
 import identification._diagnose as D  # noqa: E402
 from identification._diagnose import diagnose_log  # noqa: E402
-from identification._stderr import METHOD, effect_stderr  # noqa: E402
+from identification._stderr import METHOD, stage_stderr  # noqa: E402
 from tsa_jax._effects import effect_to_public  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
@@ -59,11 +59,11 @@ def main(argv=None):
         "--method",
         choices=("gn", "channels"),
         default=METHOD,
-        help=f"effect_stderr's method (default {METHOD}, the diagnosis's)",
+        help=f"stage_stderr's method (default {METHOD}, the diagnosis's)",
     )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "diagnose_stderr.json")
     args = p.parse_args(argv)
-    D.effect_stderr = functools.partial(effect_stderr, method=args.method)
+    D.stage_stderr = functools.partial(stage_stderr, method=args.method)
     out, t0 = {}, time.perf_counter()
     for effect in args.effects.split(","):
         k = EFFECTS.index(effect)  # each effect its own rig, whichever are run

@@ -68,7 +68,7 @@ from ._stage import (
     _validation,
     catalogue_models,
 )
-from ._stderr import effect_stderr
+from ._stderr import stage_stderr
 from ._thresholds import (
     ACCEPT_REL,
     CORRECTION_REL,
@@ -396,11 +396,13 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         # e2, the second as forward selection chose it; both refitted before any correction
         against_rival(named_finding(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)
 
-    if accepted and not final_corr:
+    final_stderr = None
+    if not final_corr:
         # the catalogue model is a solution of the training problem: its
-        # effects' standard errors (with a correction they live in its problem)
+        # standard errors (with a correction they live in its problem)
         t6 = time.perf_counter()
-        stderr = effect_stderr(final, train)
+        stderr, params_se, unresolved = stage_stderr(final, train)
+        final_stderr = ({**params_se, **{k: v for e in accepted for k, v in stderr[e].items()}}, unresolved)
         timing["stderr_s"] = time.perf_counter() - t6
         for f in findings:
             if f["accepted"] and f["effect"] in stderr:
@@ -423,6 +425,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         left_patterns=left_patterns,
         h=log.dt / opts.substeps,
         noise=sigma_noise,
+        final_stderr=final_stderr,
     )
     timing["total_s"] = time.perf_counter() - t_start
     timing["waited_for_compile_ahead_s"] = ahead.waited_s

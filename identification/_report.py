@@ -190,7 +190,11 @@ def _report(
     left_patterns,
     h,
     noise,
+    final_stderr=None,
 ) -> dict:
+    """The `tsa-diagnosis/1` report; `final_stderr`: ({public parameter:
+    standard error or None}, {parameter not identifiable: why}) of the final
+    catalogue model (None: the final model is the learned correction's)."""
     t = log.t
     split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
     baseline = {
@@ -206,6 +210,9 @@ def _report(
         "val_nrmse": fin_vals["val_nrmse"],
         "val_loss": fin_vals["val_loss"],
     }
+    if final_stderr is not None:
+        # one standard error on the training span (None: not identifiable from this log)
+        final_block["params_stderr"], final_block["not_identifiable"] = final_stderr
     report = {
         "schema": SCHEMA,
         "log": str(log_name),
@@ -413,6 +420,15 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
     if correction is not None and not final_corr and not correction.get("dropped"):
         parts += _hinted(correction)
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
+    blind = [k for k in fin.get("not_identifiable", {}) if k in T.SPECS]
+    if blind:
+        # a value the log does not pin down (c_v and c_s trade off along the
+        # load's damping: relative errors 1.3 and 23 on the test suite's log)
+        parts.append(
+            "Not identifiable from this log, so not to be relied on: "
+            + ", ".join(f"{T.SPECS[k].doc} {k} ({fin['params'][k]:.3g} {T.SPECS[k].unit})" for k in blind)
+            + "."
+        )
     parts += [f"Warning: {w}." for w in report["warnings"]]
     return " ".join(parts)
 

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import tsa_jax as T
 from tsa_jax._effects import EFFECTS, effect_to_public
 
 from ._candidates import score_problem
@@ -47,8 +48,13 @@ def effect_stderr(stage: Stage, train: Problem, method: str = METHOD) -> dict[st
     depends on is not identifiable}} for the effects of `stage`, a solution
     of the training problem `train` (or of its weighting by `stage.sigma`);
     `method`: "gn" or "channels" (see the module's docstring)."""
-    if not stage.effects:
-        return {}
+    return stage_stderr(stage, train, method)[0] if stage.effects else {}
+
+
+def stage_stderr(stage: Stage, train: Problem, method: str = METHOD):
+    """`effect_stderr`'s {effect: {public parameter: se}}, and the same for the
+    baseline's parameters that `stage` fits, {name: se, or None where not
+    identifiable}, with {name: why} for those."""
     mask = jnp.asarray(_mask(train.free, stage.effects), train.mask.dtype)
     p = score_problem(eqx.tree_at(lambda q: q.mask, train, mask))
     own = method == "channels"
@@ -66,22 +72,31 @@ def effect_stderr(stage: Stage, train: Problem, method: str = METHOD) -> dict[st
         if any(n not in unc.names or not unc.identifiable[n] for n in EFFECTS[e].internal):
             out[e] = dict.fromkeys(names)
             continue
-        G, var = _public_variance(e, names, p, z, unc, cov)
-        # a parameter it depends on that is not identifiable: no number
-        blind = [
-            any(G[i, j] != 0 and not unc.identifiable[unc.names[j]] for j in range(len(unc.names)))
-            for i in range(len(names))
-        ]
-        out[e] = {n: (None if blind[i] else float(math.sqrt(max(var[i], 0.0)))) for i, n in enumerate(names)}
-    return out
+        out[e] = _stderrs(names, lambda zz, e=e: effect_to_public(e, values_of(p, zz)), p, z, unc, cov)
+    base = [n for n in T.BASELINE_NAMES if n in unc.identifiable]
+    ok = [n for n in base if n in unc.names and unc.identifiable[n]]
+    params = dict.fromkeys(base)
+    params.update(_stderrs(ok, lambda zz: values_of(p, zz), p, z, unc, cov) if ok else {})
+    return out, params, {n: unc.reasons[n] for n in base if params[n] is None}
 
 
-def _public_variance(e, names, p: Problem, z, unc, cov):
+def _stderrs(names, public, p: Problem, z, unc, cov) -> dict[str, float | None]:
+    """{name: sqrt of the delta method's variance} of `public(z)[name]`; None
+    where it depends on a parameter that is not identifiable."""
+    G, var = _public_variance(public, names, p, z, unc, cov)
+    blind = [
+        any(G[i, j] != 0 and not unc.identifiable[unc.names[j]] for j in range(len(unc.names)))
+        for i in range(len(names))
+    ]
+    return {n: (None if blind[i] else float(math.sqrt(max(var[i], 0.0)))) for i, n in enumerate(names)}
+
+
+def _public_variance(public, names, p: Problem, z, unc, cov):
     """G = d(public)/dz over `unc.names`' coordinates, and diag(G cov G^T)."""
     cols = [p.free.index(n) for n in unc.names]
-    dp = jax.jacfwd(lambda zz: effect_to_public(e, values_of(p, zz)))(z)
+    dp = jax.jacfwd(public)(z)
     G = np.stack([np.asarray(dp[n])[cols] for n in names])
     return G, np.einsum("ij,jk,ik->i", G, cov, G)
 
 
-__all__ = ["effect_stderr"]
+__all__ = ["effect_stderr", "stage_stderr"]

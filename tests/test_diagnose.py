@@ -24,6 +24,7 @@ from identification._filters import noise_std
 from identification._fit import START_TIE, initial_point
 from identification._report import _summary
 from identification._stage import _moved
+from identification._stderr import effect_stderr
 from identification._thresholds import (
     ACCEPT_REL,
     CORRECTION_REL,
@@ -76,17 +77,17 @@ def _diagnose(name, **cfg):
             return real(*args, **kw)
 
         # ... and the stage and training problem the standard errors are taken at
-        real_se, se_calls = D.effect_stderr, []
+        real_se, se_calls = D.stage_stderr, []
 
         def se_spy(stage, train):
             se_calls.append((stage, train))
             return real_se(stage, train)
 
-        D._fit_correction, D.effect_stderr = spy, se_spy
+        D._fit_correction, D.stage_stderr = spy, se_spy
         try:
             _CACHE[name] = (diagnose_log(log, f"{name}.csv", progress=False), truth)
         finally:
-            D._fit_correction, D.effect_stderr = real, real_se
+            D._fit_correction, D.stage_stderr = real, real_se
         _CORRECTION_CALLS[name] = calls
         _STDERR_CALLS[name] = se_calls
     return _CACHE[name]
@@ -252,13 +253,13 @@ def test_the_standard_errors_are_taken_where_the_final_fit_is_an_optimum():
 
     step, unc = linearised(True)
     se = unc.stderr["u_dz"]
-    got = D.effect_stderr(stage, train, "channels")["deadzone"]["u_dz"]
+    got = effect_stderr(stage, train, "channels")["deadzone"]["u_dz"]
     k = unc.names.index("u_dz")
     assert abs(step) < 0.05 * np.sqrt(unc.cov_z[k, k])  # in the fitted coordinate
     assert abs(linearised(False)[0]) > 10 * abs(step)
     assert got == pytest.approx(se, rel=2e-3)  # with the step's d^2 < 0.0025 se^2
     found = next(f for f in report["findings"] if f["accepted"])  # the report's: METHOD's
-    assert found["params_stderr"]["u_dz"] == pytest.approx(D.effect_stderr(stage, train)["deadzone"]["u_dz"])
+    assert found["params_stderr"]["u_dz"] == pytest.approx(effect_stderr(stage, train)["deadzone"]["u_dz"])
 
 
 def test_control_accepts_nothing():
@@ -503,6 +504,28 @@ def test_report_follows_the_schema(case, tmp_path):
     nr = back["baseline"]["val_nrmse"]
     assert back["baseline"]["val_loss"] == pytest.approx(sum(v * v for v in nr.values()) / 4)
     assert back["warnings"] == [], "a sound baseline raises no warning"
+    # the final catalogue model's standard errors: a positive number, or None
+    # (not identifiable, with the reason) for each parameter it fitted
+    se, why = back["final"]["params_stderr"], back["final"]["not_identifiable"]
+    assert set(se) <= set(back["final"]["params"]) and {"R", "K_t", "f_c"} <= set(se)
+    assert set(why) == {k for k, v in se.items() if v is None} and all(isinstance(w, str) for w in why.values())
+    assert all(v > 0 for v in se.values() if v is not None)
+
+
+def test_the_final_models_standard_errors_cover_the_truth():
+    """With the effect named the model is the true one: each identifiable
+    parameter within four of its standard errors of the truth."""
+    report, truth = _diagnose(
+        "asymmetric_friction",
+        seed=11,
+        values=effects_from_public({"asymmetric_friction": CASES["asymmetric_friction"]}),
+    )
+    true = {**truth["truth"]["values"], **CASES["asymmetric_friction"]}
+    final, se = report["final"]["params"], report["final"]["params_stderr"]
+    shown = {k: v for k, v in se.items() if v is not None and k in true}
+    assert {"R", "K_t", "K_b", "f_up", "f_down"} <= set(shown)
+    far = {k: (final[k] - true[k]) / v for k, v in shown.items() if abs(final[k] - true[k]) > 4 * v}
+    assert not far, far
 
 
 def test_validation_loss_reproduces_the_report_and_the_truth_reaches_the_final_fit():

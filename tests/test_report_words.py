@@ -224,3 +224,20 @@ def test_a_correction_under_its_margin_is_said_as_a_hint(gain, said):
     assert (sentence in words) == said, words
     # one that cleared its margin and was dropped later is said by _unconfirmed instead
     assert "a hint" not in _summary(report, [], (), [], {**correction, "dropped": True}, None)
+
+
+def test_parameters_the_log_does_not_pin_down_are_said_with_their_values():
+    """The final model's parameters without a standard error (not identifiable)
+    are named in the summary, with what they are and the value the report
+    holds; none where every one is identifiable."""
+    from identification._report import _summary
+
+    report = _doc(1.0, 0.5, {"c_s": 10.75, "c_v": 0.0319, "R": 9.7})
+    report["final"]["not_identifiable"] = {"c_s": "relative standard error 1.31 > 0.5", "c_v": "in a near-null"}
+    words = _summary(report, [], (), [], None, None)
+    assert words.endswith(
+        "Not identifiable from this log, so not to be relied on: strand internal damping c_s (10.8 N s/m), "
+        "guide viscous friction c_v (0.0319 N s/m)."
+    ), words
+    report["final"]["not_identifiable"] = {}
+    assert "Not identifiable" not in _summary(report, [], (), [], None, None)

@@ -12,9 +12,9 @@ import pytest
 import identification._stage as S
 from identification._candidates import score_problem
 from identification._fit import DEFAULT_OPTIONS, initial_point, jacobian, residuals
-from identification._stderr import METHOD, effect_stderr
+from identification._stderr import METHOD, effect_stderr, stage_stderr
 from identification._uncertainty import channel_meat, uncertainty_at
-from tsa_jax import RigConfig
+from tsa_jax import BASELINE_NAMES, RigConfig
 from tsa_jax._effects import effects_from_public
 from tsa_jax.synth import SynthConfig, generate
 
@@ -133,3 +133,50 @@ def test_the_standard_errors_depend_on_the_channels_relative_weights_only(start)
     other[0, 0] *= 30.0  # the twist weighed 30 times less
     assert abs(se(other) / base - 1) > 0.05
     assert se(other, METHOD) == pytest.approx(se(sigma, METHOD), rel=1e-12)  # "gn": the training problem's
+
+
+@pytest.mark.parametrize("method", [METHOD, "channels"])
+def test_the_baseline_parameters_standard_errors_are_the_coordinates_carried_to_units(start, method):
+    """The final model's own parameters (`report.json` final.params_stderr): a
+    log parameter p = s e^z has se = p sqrt(C_zz), whichever effects are fitted
+    beside it; those `stage` does not fit (L_a, p0 here) are not listed."""
+    train, vals = start
+    effects = ("deadzone",)
+    _, y, unc, C = _covariance(train, effects, vals, method)
+    got, params, why = stage_stderr(S.Stage(effects, y, vals, {}), train, method)
+    assert got == effect_stderr(S.Stage(effects, y, vals, {}), train, method)
+    fitted = [n for n in BASELINE_NAMES if n in train.free and n != "L_a"]
+    assert set(params) == set(fitted)
+    # on this 20 s log the string and the guide's viscous friction are not
+    # identifiable (relative errors 0.7-19): None, with `uncertainty_at`'s reason
+    blind = {n for n in fitted if not unc.identifiable[n]}
+    assert {"c_s", "c_v"} <= blind and why == {n: unc.reasons[n] for n in blind}
+    # "channels" adds d d^T, d here by least squares, in `stage_stderr` by the
+    # truncated pseudo-inverse: they part along the weak k_s direction (8e-4)
+    rel = 1e-5 if method == METHOD else 2e-3
+    for n in set(fitted) - blind:
+        k = unc.names.index(n)
+        assert params[n] == pytest.approx(vals[n] * np.sqrt(C[k, k]), rel=rel), n
+    assert all(params[n] is None for n in blind)
+
+
+def test_a_baseline_parameter_that_is_not_identifiable_gets_no_number_and_its_reason(start, monkeypatch):
+    """Where `uncertainty_at` finds R not identifiable, its standard error is
+    None and the reason is given; the others keep theirs."""
+    import identification._stderr as E
+
+    train, vals = start
+    stage = S.Stage((), initial_point(train, vals), vals, {})
+    _, before, why_before = stage_stderr(stage, train)
+    real = E.uncertainty_at
+
+    def unresolved(*a, **kw):
+        unc = real(*a, **kw)
+        unc.identifiable["R"], unc.reasons["R"] = False, "in a near-null direction"
+        return unc
+
+    monkeypatch.setattr(E, "uncertainty_at", unresolved)
+    _, params, why = stage_stderr(stage, train)
+    assert before["R"] > 0 and params["R"] is None
+    assert why == {**why_before, "R": "in a near-null direction"}
+    assert {n: v for n, v in params.items() if n != "R"} == {n: v for n, v in before.items() if n != "R"}
