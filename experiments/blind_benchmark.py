@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 
+import tsa_jax as T  # noqa: E402
 from identification._diagnose import diagnose_log, validation_loss  # noqa: E402
 from identification._fit import DEFAULT_OPTIONS  # noqa: E402
 from identification._thresholds import ACCEPT_REL, CORRECTION_REL  # noqa: E402
@@ -112,7 +113,13 @@ def run_case(kind, rng, fraction=None, duration=60.0):
     # the final model's parameters beside the truth's (None: the truth has no
     # such parameter, an effect named that is not there)
     true = {**truth_doc["params"], **{k: v for e in truth_doc["effects"].values() for k, v in e.items()}}
-    out["params"] = {k: {"true": true.get(k), "final": v} for k, v in rep["final"]["params"].items()}
+    # ... and its standard error (None: not identifiable; absent key: not given,
+    # the final model a learned correction's)
+    se = rep["final"].get("params_stderr", {})
+    out["params"] = {
+        k: {"true": true.get(k), "final": v, **({"stderr": se[k]} if k in se else {})}
+        for k, v in rep["final"]["params"].items()
+    }
     if "correction" in rep:
         c = rep["correction"]
         out["correction"] = {
@@ -284,6 +291,29 @@ def add_oracle(path: Path, args) -> dict:
     return old
 
 
+def stderr_coverage(cases) -> dict:
+    """How honest the final models' standard errors are, per baseline
+    parameter, over the cases whose final model gives them and whose effect
+    it names (or that have none): how many had a number, how often the truth
+    lay within 2 of them, and how many said not identifiable."""
+    out = {}
+    for c in cases:
+        truth = c["truth"]["kind"]
+        if c["top1"] != (truth if truth != "control" else "none"):  # off the catalogue too: not the true model
+            continue
+        for k in T.BASELINE_NAMES:
+            p = c.get("params", {}).get(k)
+            if not p or "stderr" not in p or p["true"] is None:
+                continue
+            d = out.setdefault(k, {"with_stderr": 0, "within_2se": 0, "not_identifiable": 0})
+            if p["stderr"] is None:
+                d["not_identifiable"] += 1
+                continue
+            d["with_stderr"] += 1
+            d["within_2se"] += abs(p["final"] - p["true"]) <= 2 * p["stderr"]
+    return out
+
+
 def _recorded(path: Path, args):
     """`(recorded case, kind, fraction, generator)` of a finished run, in its order."""
     old = json.loads(path.read_text())
@@ -382,6 +412,7 @@ def summarise(cases, ss, args, wall, complete):
             "told_apart": sum(bool(c.get("rival_second") and c["rival_second"]["told_apart"]) for c in cases),
             "not_told_apart": sum(bool(c.get("rival_second") and not c["rival_second"]["told_apart"]) for c in cases),
         },
+        "stderr_coverage": stderr_coverage(cases),
         "median_val_loss_reduction_with_effect": _median(with_effect, "reduction"),
         "median_val_loss_reduction_moderate": _median(
             [c for c in with_effect if c["truth"]["fraction"] >= 1 / 3], "reduction"
@@ -521,6 +552,13 @@ def report(results):
         print(
             f"a second effect named with a rival beside the first it beats by more than its margin: "
             f"{r2['told_apart']}; by less: {r2['not_told_apart']}"
+        )
+    cov = results.get("stderr_coverage")
+    if cov:
+        print(
+            "final models' baseline parameters (effect named, or none there): truth within 2 standard errors / "
+            "with one; not identifiable: "
+            + ", ".join(f"{k} {d['within_2se']}/{d['with_stderr']}; {d['not_identifiable']}" for k, d in cov.items())
         )
     for label, t in results.get("where_the_time_goes", {}).items():
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f}" for k, v in t["median_stage_s"].items())
