@@ -376,8 +376,12 @@ def reweight(problem: Problem, y, window_log: np.ndarray, sigma: np.ndarray, qua
     new = sigma.copy()
     for k in range(sigma.shape[0]):
         for c in range(sigma.shape[1]):
-            sel = scored[window_log == k][..., c]
-            rms = math.sqrt(float(np.mean(r[window_log == k][..., c][sel] ** 2)))
+            v = r[window_log == k][..., c][scored[window_log == k][..., c]]
+            # a descent that diverged (residuals past 1e154) or a channel left
+            # unscored: inf or NaN, which its likelihood carries on (a start so
+            # scored is not kept), without numpy's warnings on the console
+            with np.errstate(over="ignore", invalid="ignore"):
+                rms = math.sqrt(float(np.mean(v * v))) if v.size else math.nan
             new[k, c] = max(sigma[k, c] * rms, quanta[k, c] / math.sqrt(12.0), 1e-12)
     weight = np.where(scored, 1.0 / new[window_log][:, None, :], 0.0)
     return eqx.tree_at(lambda p: p.weight, problem, jnp.asarray(weight, problem.weight.dtype)), new

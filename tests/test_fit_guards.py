@@ -141,6 +141,28 @@ def test_reweight_scales_each_channel_by_its_residual_rms_above_the_quantisation
     assert not np.any(np.asarray(new_prob.weight)[~scored])
 
 
+def test_reweight_of_a_diverged_descent_gives_an_infinite_noise_level_without_warnings(problem, monkeypatch):
+    """Residuals past 1e154 (blind run 35's case 17 printed numpy's overflow
+    and empty-mean warnings): that channel's noise level is inf, its weight
+    zero, and reweighting again (no sample of it scored) gives NaN; nothing is
+    printed."""
+    import warnings
+
+    prob, values = problem
+    y = initial_point(prob, values)
+    W, L, C = prob.weight.shape
+    r = np.asarray(residuals(y, prob)).copy()
+    r.reshape(-1)[: W * L * C].reshape(W, L, C)[..., 2] = 1e160
+    monkeypatch.setattr(F, "residuals", lambda *a: r)
+    sigma = np.ones((1, C))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        once, s1 = reweight(prob, y, np.zeros(W, int), sigma, np.zeros((1, C)))
+        _, s2 = reweight(once, y, np.zeros(W, int), s1, np.zeros((1, C)))
+    assert np.isinf(s1[0, 2]) and np.all(np.isfinite(np.delete(s1[0], 2)))
+    assert not np.any(np.asarray(once.weight)[..., 2]) and np.isnan(s2[0, 2])
+
+
 def test_every_start_keeps_the_likelier_descent(short_log, monkeypatch):
     """`every_start` descends from the given start and from the equation-error
     estimates (here a soft string on a stuck load, as a lag reads); each descent
