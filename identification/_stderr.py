@@ -1,4 +1,5 @@
-"""Standard errors of the effects a diagnosis accepted, in their public units.
+"""Standard errors of the effects a diagnosis accepted, in their public units,
+and of the final catalogue model's own (baseline) parameters.
 
 At the final catalogue model's solution on the training span, the covariance
 of the fitted coordinates (`uncertainty_at`'s "gn", s^2 tau (A^T A)^-1: the
