@@ -113,11 +113,11 @@ def run_case(kind, rng, fraction=None, duration=60.0):
     # the final model's parameters beside the truth's (None: the truth has no
     # such parameter, an effect named that is not there)
     true = {**truth_doc["params"], **{k: v for e in truth_doc["effects"].values() for k, v in e.items()}}
-    # ... and its standard error (None: not identifiable; absent key: not given,
-    # the final model a learned correction's)
-    se = rep["final"].get("params_stderr", {})
+    # ... and whether the diagnosis said it is not identifiable (absent: not
+    # judged, the final model a learned correction's)
+    blind = rep["final"].get("not_identifiable")
     out["params"] = {
-        k: {"true": true.get(k), "final": v, **({"stderr": se[k]} if k in se else {})}
+        k: {"true": true.get(k), "final": v, **({"not_identifiable": k in blind} if blind is not None else {})}
         for k, v in rep["final"]["params"].items()
     }
     if "correction" in rep:
@@ -291,11 +291,10 @@ def add_oracle(path: Path, args) -> dict:
     return old
 
 
-def stderr_coverage(cases) -> dict:
-    """How honest the final models' standard errors are, per baseline
-    parameter, over the cases whose final model gives them and whose effect
-    it names (or that have none): how many had a number, how often the truth
-    lay within 2 of them, and how many said not identifiable."""
+def said_not_identifiable(cases) -> dict:
+    """Per baseline parameter, over the cases whose final model is the true
+    one and was judged: {"cases", "not_identifiable"}, and the median
+    relative error where it was said and where it was not."""
     out = {}
     for c in cases:
         truth = c["truth"]["kind"]
@@ -303,14 +302,16 @@ def stderr_coverage(cases) -> dict:
             continue
         for k in T.BASELINE_NAMES:
             p = c.get("params", {}).get(k)
-            if not p or "stderr" not in p or p["true"] is None:
+            if not p or "not_identifiable" not in p or not p["true"]:
                 continue
-            d = out.setdefault(k, {"with_stderr": 0, "within_2se": 0, "not_identifiable": 0})
-            if p["stderr"] is None:
-                d["not_identifiable"] += 1
-                continue
-            d["with_stderr"] += 1
-            d["within_2se"] += abs(p["final"] - p["true"]) <= 2 * p["stderr"]
+            d = out.setdefault(k, {"cases": 0, "not_identifiable": 0, "_said": [], "_not": []})
+            d["cases"] += 1
+            d["not_identifiable"] += p["not_identifiable"]
+            d["_said" if p["not_identifiable"] else "_not"].append(abs(p["final"] / p["true"] - 1))
+    for d in out.values():
+        for key, name in (("_said", "median_rel_error_said"), ("_not", "median_rel_error_not_said")):
+            errs = d.pop(key)
+            d[name] = float(np.median(errs)) if errs else None
     return out
 
 
@@ -412,7 +413,7 @@ def summarise(cases, ss, args, wall, complete):
             "told_apart": sum(bool(c.get("rival_second") and c["rival_second"]["told_apart"]) for c in cases),
             "not_told_apart": sum(bool(c.get("rival_second") and not c["rival_second"]["told_apart"]) for c in cases),
         },
-        "stderr_coverage": stderr_coverage(cases),
+        "said_not_identifiable": said_not_identifiable(cases),
         "median_val_loss_reduction_with_effect": _median(with_effect, "reduction"),
         "median_val_loss_reduction_moderate": _median(
             [c for c in with_effect if c["truth"]["fraction"] >= 1 / 3], "reduction"
@@ -553,12 +554,17 @@ def report(results):
             f"a second effect named with a rival beside the first it beats by more than its margin: "
             f"{r2['told_apart']}; by less: {r2['not_told_apart']}"
         )
-    cov = results.get("stderr_coverage")
-    if cov:
+    said = results.get("said_not_identifiable")
+    if said:
         print(
-            "final models' baseline parameters (effect named, or none there): truth within 2 standard errors / "
-            "with one; not identifiable: "
-            + ", ".join(f"{k} {d['within_2se']}/{d['with_stderr']}; {d['not_identifiable']}" for k, d in cov.items())
+            "final models' baseline parameters said not identifiable (the true model named, or none there): "
+            + ", ".join(f"{k} {d['not_identifiable']}/{d['cases']}" for k, d in said.items() if d["not_identifiable"])
+            + "; median relative error where said / not: "
+            + ", ".join(
+                f"{k} {d['median_rel_error_said']:.3g} / {d['median_rel_error_not_said']:.3g}"
+                for k, d in said.items()
+                if d["median_rel_error_said"] is not None and d["median_rel_error_not_said"] is not None
+            )
         )
     for label, t in results.get("where_the_time_goes", {}).items():
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f}" for k, v in t["median_stage_s"].items())

@@ -396,13 +396,16 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         # e2, the second as forward selection chose it; both refitted before any correction
         against_rival(named_finding(findings, e2, True), tried[e2], rival2, tried[rival2], g2[rival2], SECOND_REL)
 
-    final_stderr = None
+    unresolved = None
     if not final_corr:
         # the catalogue model is a solution of the training problem: its
-        # standard errors (with a correction they live in its problem)
+        # standard errors (with a correction they live in its problem). Its own
+        # parameters' are not reported: noise alone, on blind run 35's true
+        # models the truth lay within two of them for k_s and r in 18 of 32
+        # (k_s up to 311 % off, and up to 80 of them; BLIND_RUNS.md), but a
+        # parameter that is not identifiable even by them is said so.
         t6 = time.perf_counter()
-        stderr, params_se, unresolved = stage_stderr(final, train)
-        final_stderr = ({**params_se, **{k: v for e in accepted for k, v in stderr[e].items()}}, unresolved)
+        stderr, _, unresolved = stage_stderr(final, train)
         timing["stderr_s"] = time.perf_counter() - t6
         for f in findings:
             if f["accepted"] and f["effect"] in stderr:
@@ -425,7 +428,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         left_patterns=left_patterns,
         h=log.dt / opts.substeps,
         noise=sigma_noise,
-        final_stderr=final_stderr,
+        unresolved=unresolved,
     )
     timing["total_s"] = time.perf_counter() - t_start
     timing["waited_for_compile_ahead_s"] = ahead.waited_s

@@ -190,11 +190,11 @@ def _report(
     left_patterns,
     h,
     noise,
-    final_stderr=None,
+    unresolved=None,
 ) -> dict:
-    """The `tsa-diagnosis/1` report; `final_stderr`: ({public parameter:
-    standard error or None}, {parameter not identifiable: why}) of the final
-    catalogue model (None: the final model is the learned correction's)."""
+    """The `tsa-diagnosis/1` report; `unresolved`: {parameter: why} of the
+    final catalogue model's own parameters that are not identifiable (None:
+    the final model is the learned correction's)."""
     t = log.t
     split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
     baseline = {
@@ -210,9 +210,8 @@ def _report(
         "val_nrmse": fin_vals["val_nrmse"],
         "val_loss": fin_vals["val_loss"],
     }
-    if final_stderr is not None:
-        # one standard error on the training span (None: not identifiable from this log)
-        final_block["params_stderr"], final_block["not_identifiable"] = final_stderr
+    if unresolved is not None:
+        final_block["not_identifiable"] = unresolved
     report = {
         "schema": SCHEMA,
         "log": str(log_name),

@@ -504,28 +504,27 @@ def test_report_follows_the_schema(case, tmp_path):
     nr = back["baseline"]["val_nrmse"]
     assert back["baseline"]["val_loss"] == pytest.approx(sum(v * v for v in nr.values()) / 4)
     assert back["warnings"] == [], "a sound baseline raises no warning"
-    # the final catalogue model's standard errors: a positive number, or None
-    # (not identifiable, with the reason) for each parameter it fitted
-    se, why = back["final"]["params_stderr"], back["final"]["not_identifiable"]
-    assert set(se) <= set(back["final"]["params"]) and {"R", "K_t", "f_c"} <= set(se)
-    assert set(why) == {k for k, v in se.items() if v is None} and all(isinstance(w, str) for w in why.values())
-    assert all(v > 0 for v in se.values() if v is not None)
+    # the final catalogue model's parameters not identifiable, each with its reason
+    why = back["final"]["not_identifiable"]
+    assert set(why) <= set(back["final"]["params"]) and all(isinstance(w, str) and w for w in why.values())
 
 
-def test_the_final_models_standard_errors_cover_the_truth():
-    """With the effect named the model is the true one: each identifiable
-    parameter within four of its standard errors of the truth."""
+def test_the_final_models_parameters_the_log_does_not_pin_down_are_said():
+    """On the asymmetric-friction log, the effect named, the guide's viscous
+    friction (0.032 against a true 1 N s/m) and the string's damping are not
+    identifiable at the final model (`stage_stderr` there), and the report
+    and the summary say so; the motor's constants are."""
     report, truth = _diagnose(
         "asymmetric_friction",
         seed=11,
         values=effects_from_public({"asymmetric_friction": CASES["asymmetric_friction"]}),
     )
-    true = {**truth["truth"]["values"], **CASES["asymmetric_friction"]}
-    final, se = report["final"]["params"], report["final"]["params_stderr"]
-    shown = {k: v for k, v in se.items() if v is not None and k in true}
-    assert {"R", "K_t", "K_b", "f_up", "f_down"} <= set(shown)
-    far = {k: (final[k] - true[k]) / v for k, v in shown.items() if abs(final[k] - true[k]) > 4 * v}
-    assert not far, far
+    ((stage, train),) = _STDERR_CALLS["asymmetric_friction"]
+    why = report["final"]["not_identifiable"]
+    assert why == D.stage_stderr(stage, train)[2] and set(why) == {"c_s", "c_v"}
+    final, true = report["final"]["params"], truth["truth"]["values"]
+    assert final["c_v"] < 0.1 * true["c_v"] and final["R"] == pytest.approx(true["R"], rel=1e-3)
+    assert "Not identifiable from this log, so not to be relied on: strand internal damping c_s" in report["summary"]
 
 
 def test_validation_loss_reproduces_the_report_and_the_truth_reaches_the_final_fit():
