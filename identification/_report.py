@@ -421,7 +421,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
     blind = [k for k in fin.get("not_identifiable", {}) if k in T.SPECS]
     if blind:
-        # a value the log does not pin down (c_v and c_s trade off along the
+        # a value the log does not pin down (c_s and c_v trade off along the
         # load's damping: relative errors 1.3 and 23 on the test suite's log)
         parts.append(
             "Not identifiable from this log, so not to be relied on: "
