@@ -625,10 +625,7 @@ def _revive(models, problem: Problem, free, start, kept, sigma, quanta, options,
     warm-up: the motor's constants have moved already). Returns the kept
     descent, that one's where it is the likelier and one of them came back,
     and the record (None: nothing revived)."""
-    low = _collapsed(problem, start)
-    end = values_of(problem, kept[2][1][0]) if low else {}
-    still = _collapsed(problem, end) if low else []
-    low = [n for n in low if n in still]
+    low = left_collapsed(problem, start, kept[2][1][0])
     if not low:
         return kept, None
     z = at_scale(problem, kept[2][1][0], low)
@@ -661,6 +658,14 @@ def _collapsed(problem: Problem, values) -> list[str]:
         for k, (n, c) in enumerate(zip(problem.free, problem.coords, strict=True))
         if on[k] and c[0] == "log" and float(values[n]) < COLLAPSED * c[1]
     ]
+
+
+def left_collapsed(problem: Problem, before, z) -> list[str]:
+    """The free log parameters that `before` (values) had under COLLAPSED of
+    their scale and the point `z` (coordinates) still has there."""
+    low = _collapsed(problem, before)
+    still = _collapsed(problem, values_of(problem, z)) if low else []
+    return [n for n in low if n in still]
 
 
 def came_back(problem: Problem, values, names) -> list[str]:

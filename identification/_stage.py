@@ -17,12 +17,12 @@ from tsa_jax._effects import EFFECTS, effect_to_public
 
 from ._fit import (
     Problem,
-    _collapsed,
     _minimise,
     at_scale,
     build_problem,
     came_back,
     fit,
+    left_collapsed,
     predict,
     profile_nll,
     simulate_windows,
@@ -139,8 +139,7 @@ def _full_refit(problem: Problem, mask, y0, opts, label: str, what: str, revive:
     is the lower and one of them came back."""
     p = eqx.tree_at(lambda q: q.mask, problem, jnp.asarray(mask))
     y, ssq = _steps(p, y0, opts, label, what)
-    low = _collapsed(p, values_of(p, y0[0])) if revive else []
-    low = [n for n in low if n in _collapsed(p, values_of(p, y[0]))]
+    low = left_collapsed(p, values_of(p, y0[0]), y[0]) if revive else []
     if low:
         again, ssq2 = _steps(p, (at_scale(p, y[0], low), y[1]), opts, f"{label} ({', '.join(low)} from scale)", what)
         if came_back(p, values_of(p, again[0]), low) and float(ssq2) < float(ssq):
