@@ -405,7 +405,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
         # (k_s up to 311 % off, and up to 80 of them; BLIND_RUNS.md), but a
         # parameter that is not identifiable even by them is said so.
         t6 = time.perf_counter()
-        stderr, _, unresolved = stage_stderr(final, train)
+        stderr, unresolved = stage_stderr(final, train)
         timing["stderr_s"] = time.perf_counter() - t6
         for f in findings:
             if f["accepted"] and f["effect"] in stderr:

@@ -419,7 +419,7 @@ def _summary(report, located, accepted, findings, correction, final_corr, reach=
     if correction is not None and not final_corr and not correction.get("dropped"):
         parts += _hinted(correction)
     parts.append(f"Validation loss {base['val_loss']:.3g} (baseline) -> {fin['val_loss']:.3g} (final).")
-    blind = [k for k in fin.get("not_identifiable", {}) if k in T.SPECS]
+    blind = fin.get("not_identifiable", {})  # baseline parameters (`stage_stderr`)
     if blind:
         # a value the log does not pin down (c_s and c_v trade off along the
         # load's damping: relative errors 1.3 and 23 on the test suite's log)

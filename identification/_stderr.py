@@ -1,5 +1,6 @@
 """Standard errors of the effects a diagnosis accepted, in their public units,
-and of the final catalogue model's own (baseline) parameters.
+and which of the final catalogue model's own (baseline) parameters are not
+identifiable.
 
 At the final catalogue model's solution on the training span, the covariance
 of the fitted coordinates (`uncertainty_at`'s "gn", s^2 tau (A^T A)^-1: the
@@ -53,9 +54,10 @@ def effect_stderr(stage: Stage, train: Problem, method: str = METHOD) -> dict[st
 
 
 def stage_stderr(stage: Stage, train: Problem, method: str = METHOD):
-    """`effect_stderr`'s {effect: {public parameter: se}}, and the same for the
-    baseline's parameters that `stage` fits, {name: se, or None where not
-    identifiable}, with {name: why} for those."""
+    """`effect_stderr`'s {effect: {public parameter: se}}, and {name: why} for
+    the baseline's parameters that `stage` fits and that are not identifiable
+    (their numbers are not given: noise alone, they covered the truth too
+    rarely, BLIND_RUNS.md session 30)."""
     mask = jnp.asarray(_mask(train.free, stage.effects), train.mask.dtype)
     p = score_problem(eqx.tree_at(lambda q: q.mask, train, mask))
     own = method == "channels"
@@ -73,29 +75,20 @@ def stage_stderr(stage: Stage, train: Problem, method: str = METHOD):
         if any(n not in unc.names or not unc.identifiable[n] for n in EFFECTS[e].internal):
             out[e] = dict.fromkeys(names)
             continue
-        out[e] = _stderrs(names, lambda zz, e=e: effect_to_public(e, values_of(p, zz)), p, z, unc, cov)
-    base = [n for n in T.BASELINE_NAMES if n in unc.identifiable]
-    ok = [n for n in base if n in unc.names and unc.identifiable[n]]
-    params = dict.fromkeys(base)
-    params.update(_stderrs(ok, lambda zz: values_of(p, zz), p, z, unc, cov) if ok else {})
-    return out, params, {n: unc.reasons[n] for n in base if params[n] is None}
+        G, var = _public_variance(e, names, p, z, unc, cov)
+        # a parameter it depends on that is not identifiable: no number
+        blind = [
+            any(G[i, j] != 0 and not unc.identifiable[unc.names[j]] for j in range(len(unc.names)))
+            for i in range(len(names))
+        ]
+        out[e] = {n: (None if blind[i] else float(math.sqrt(max(var[i], 0.0)))) for i, n in enumerate(names)}
+    return out, {n: unc.reasons[n] for n in T.BASELINE_NAMES if n in unc.identifiable and not unc.identifiable[n]}
 
 
-def _stderrs(names, public, p: Problem, z, unc, cov) -> dict[str, float | None]:
-    """{name: sqrt of the delta method's variance} of `public(z)[name]`; None
-    where it depends on a parameter that is not identifiable."""
-    G, var = _public_variance(public, names, p, z, unc, cov)
-    blind = [
-        any(G[i, j] != 0 and not unc.identifiable[unc.names[j]] for j in range(len(unc.names)))
-        for i in range(len(names))
-    ]
-    return {n: (None if blind[i] else float(math.sqrt(max(var[i], 0.0)))) for i, n in enumerate(names)}
-
-
-def _public_variance(public, names, p: Problem, z, unc, cov):
+def _public_variance(e, names, p: Problem, z, unc, cov):
     """G = d(public)/dz over `unc.names`' coordinates, and diag(G cov G^T)."""
     cols = [p.free.index(n) for n in unc.names]
-    dp = jax.jacfwd(public)(z)
+    dp = jax.jacfwd(lambda zz: effect_to_public(e, values_of(p, zz)))(z)
     G = np.stack([np.asarray(dp[n])[cols] for n in names])
     return G, np.einsum("ij,jk,ik->i", G, cov, G)
 

@@ -521,7 +521,7 @@ def test_the_final_models_parameters_the_log_does_not_pin_down_are_said():
     )
     ((stage, train),) = _STDERR_CALLS["asymmetric_friction"]
     why = report["final"]["not_identifiable"]
-    assert why == D.stage_stderr(stage, train)[2] and set(why) == {"c_s", "c_v"}
+    assert why == D.stage_stderr(stage, train)[1] and set(why) == {"c_s", "c_v"}
     final, true = report["final"]["params"], truth["truth"]["values"]
     assert final["c_v"] < 0.1 * true["c_v"] and final["R"] == pytest.approx(true["R"], rel=1e-3)
     assert "Not identifiable from this log, so not to be relied on: strand internal damping c_s" in report["summary"]

@@ -136,38 +136,29 @@ def test_the_standard_errors_depend_on_the_channels_relative_weights_only(start)
 
 
 @pytest.mark.parametrize("method", [METHOD, "channels"])
-def test_the_baseline_parameters_standard_errors_are_the_coordinates_carried_to_units(start, method):
-    """The final model's own parameters (`report.json` final.params_stderr): a
-    log parameter p = s e^z has se = p sqrt(C_zz), whichever effects are fitted
-    beside it; those `stage` does not fit (L_a, p0 here) are not listed."""
+def test_the_baseline_parameters_not_identifiable_are_uncertainty_ats(start, method):
+    """The final model's own parameters that are not identifiable
+    (`report.json` final.not_identifiable): `uncertainty_at`'s, with its
+    reasons, whichever effects are fitted beside them; on this 20 s log the
+    string's damping and the guide's viscous friction among them."""
     train, vals = start
     effects = ("deadzone",)
-    _, y, unc, C = _covariance(train, effects, vals, method)
-    got, params, why = stage_stderr(S.Stage(effects, y, vals, {}), train, method)
+    _, y, unc, _ = _covariance(train, effects, vals, method)
+    got, why = stage_stderr(S.Stage(effects, y, vals, {}), train, method)
     assert got == effect_stderr(S.Stage(effects, y, vals, {}), train, method)
     fitted = [n for n in BASELINE_NAMES if n in train.free and n != "L_a"]
-    assert set(params) == set(fitted)
-    # on this 20 s log the string and the guide's viscous friction are not
-    # identifiable (relative errors 0.7-19): None, with `uncertainty_at`'s reason
     blind = {n for n in fitted if not unc.identifiable[n]}
     assert {"c_s", "c_v"} <= blind and why == {n: unc.reasons[n] for n in blind}
-    # "channels" adds d d^T, d here by least squares, in `stage_stderr` by the
-    # truncated pseudo-inverse: they part along the weak k_s direction (8e-4)
-    rel = 1e-5 if method == METHOD else 2e-3
-    for n in set(fitted) - blind:
-        k = unc.names.index(n)
-        assert params[n] == pytest.approx(vals[n] * np.sqrt(C[k, k]), rel=rel), n
-    assert all(params[n] is None for n in blind)
 
 
-def test_a_baseline_parameter_that_is_not_identifiable_gets_no_number_and_its_reason(start, monkeypatch):
-    """Where `uncertainty_at` finds R not identifiable, its standard error is
-    None and the reason is given; the others keep theirs."""
+def test_a_baseline_parameter_that_is_not_identifiable_is_listed_with_its_reason(start, monkeypatch):
+    """Where `uncertainty_at` finds R not identifiable, it is listed with the
+    reason; the others are as they were."""
     import identification._stderr as E
 
     train, vals = start
     stage = S.Stage((), initial_point(train, vals), vals, {})
-    _, before, why_before = stage_stderr(stage, train)
+    _, why_before = stage_stderr(stage, train)
     real = E.uncertainty_at
 
     def unresolved(*a, **kw):
@@ -176,7 +167,5 @@ def test_a_baseline_parameter_that_is_not_identifiable_gets_no_number_and_its_re
         return unc
 
     monkeypatch.setattr(E, "uncertainty_at", unresolved)
-    _, params, why = stage_stderr(stage, train)
-    assert before["R"] > 0 and params["R"] is None
-    assert why == {**why_before, "R": "in a near-null direction"}
-    assert {n: v for n, v in params.items() if n != "R"} == {n: v for n, v in before.items() if n != "R"}
+    _, why = stage_stderr(stage, train)
+    assert "R" not in why_before and why == {**why_before, "R": "in a near-null direction"}
