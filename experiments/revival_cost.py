@@ -3,10 +3,11 @@
     python experiments/revival_cost.py RUN.json --cases 6,11,36 [-o PATH]
 
 `fit` descends again, from its optimum, a log parameter that started under
-`COLLAPSED` of its scale and is still there (identification/_fit.py). The
+`COLLAPSED` of its scale and is still there (identification/_fit.py), and
+since session 30 the learned correction's refits do too (`_full_refit`). The
 blind benchmark's cases `--cases` of RUN.json are regenerated (the same seeds)
-and each is diagnosed twice in one process, with the revival and without it
-(COLLAPSED 0), the order alternating from case to case so that the machine's
+and each is diagnosed twice in one process, with the revivals and without
+them (COLLAPSED 0 switches both off), the order alternating from case to case so that the machine's
 drift falls on both; one diagnosis first, not counted, compiles. Reported per
 case: seconds, the final model's c_v against the truth, its effects and
 validation loss; in all, the ratio of the seconds. Synthetic rigs
