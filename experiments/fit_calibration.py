@@ -1,19 +1,30 @@
-"""Calibration of the fit's standard errors: 20 noise seeds of one synthetic rig.
+"""Calibration of the fit's standard errors: 20 noise seeds of one synthetic rig,
+or single fits of many random rigs.
 
-    python experiments/fit_calibration.py [--seeds 20] [--methods cluster,gn,channels] [-o PATH]
+    python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--methods cluster,gn,channels] [-o PATH]
+    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [-o PATH]
 
-The same rig, excitation and start (30 % off the truth); only the sensor noise
-differs between runs. For each parameter: how often the truth lies within +-2
-standard errors (target 85-99 %), the mean relative error (bias) and its
-standard error across seeds, and the mean relative standard error; for each
-of `--methods` of `uncertainty` on the same fits (the first, the fit
-command's cluster sandwich, in `parameters`, the others in `by_method`). The
-rig is simulated (tsa_jax.synth), not a real one.
+Noise seeds: the same rig, excitation and start (30 % off the truth); only the
+sensor noise differs between runs. The rig is a fixed one, or with
+`--rig-seed` a random rig of the blind benchmark's kind (experiments/scenarios.py).
+For each parameter: how often the truth lies within +-2 standard errors
+(target 85-99 %), the mean relative error (bias) and its standard error
+across seeds, the spread, and the mean relative standard error; for each of
+`--methods` of `uncertainty` on the same fits (the first, the fit command's
+cluster sandwich, in `parameters`, the others in `by_method`).
+
+Random rigs (`--random-rigs`): effect-free rigs of the blind benchmark's kind
+(seeds seed0..), each log fitted once as `identification fit` does (nominal
+start, both starts, the cluster sandwich); per parameter the coverage, the
+median and largest |error| / standard error, and the median relative error.
+
+The rigs are simulated (tsa_jax.synth), not real ones.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -24,6 +35,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+import scenarios  # noqa: E402
 
 import identification as I  # noqa: E402
 from tsa_jax import RigConfig  # noqa: E402
@@ -65,42 +79,115 @@ def _summary(rows, truth, label):
     return summary
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument("--methods", default="cluster", help="uncertainty methods, comma-separated (cluster, gn, channels)")
-    p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_calibration.json")
-    args = p.parse_args(argv)
+def coverage(fits) -> dict:
+    """Per parameter over `fits` ({name: (estimate, truth, se or None)}, one per
+    rig): {"rigs", "not_identifiable", "within_2se", "median_abs_z", "max_abs_z",
+    "median_rel_error"}; z = (estimate - truth) / se where a se is given."""
+    out = {}
+    for n in fits[0]:
+        est, true, se = (np.array([f[n][k] if f[n][k] is not None else np.nan for f in fits]) for k in range(3))
+        z = np.abs(est - true)[np.isfinite(se)] / se[np.isfinite(se)]
+        out[n] = {
+            "rigs": len(fits),
+            "not_identifiable": int(np.sum(~np.isfinite(se))),
+            "within_2se": int(np.sum(z <= 2)),
+            "median_abs_z": float(np.median(z)) if z.size else None,
+            "max_abs_z": float(np.max(z)) if z.size else None,
+            "median_rel_error": float(np.median(np.abs(est / true - 1))),
+        }
+    return out
+
+
+def random_rigs(args) -> dict:
+    fits, t0 = [], time.perf_counter()
+    options = I.FitOptions(substeps=args.substeps, progress=False, every_start=True)
+    for k in range(args.random_rigs):
+        seed = args.seed0 + k
+        rig, values = scenarios.random_rig(np.random.default_rng(seed))
+        log, doc = generate(scenarios.config(rig, values, seed=seed, duration=args.duration))
+        truth = doc["truth"]["values"]
+        res = I.fit_logs([log], options=options)
+        se = res.uncertainty.stderr
+        fits.append({n: (res.values[n], truth[n], se.get(n)) for n in res.free})
+        z = " ".join(
+            f"{n} {(v - t) / s:+.1f}" if s else f"{n} -" for n, (v, t, s) in fits[-1].items() if n in ("J", "r", "k_s")
+        )
+        print(f"rig {k + 1:2d}/{args.random_rigs} (seed {seed}): {res.wall_s:5.1f} s; z {z}", flush=True)
+    table = coverage(fits)
+    print(f"\n{'param':6s} {'within 2SE':>10s} {'n/i':>4s} {'median |z|':>10s} {'max |z|':>8s} {'median err %':>12s}")
+    for n, e in table.items():
+        med, mx = e["median_abs_z"], e["max_abs_z"]
+        print(
+            f"{n:6s} {e['within_2se']:>4d}/{e['rigs'] - e['not_identifiable']:<5d} {e['not_identifiable']:>4d} "
+            f"{med if med is None else round(med, 2)!s:>10s} {mx if mx is None else round(mx, 1)!s:>8s} "
+            f"{100 * e['median_rel_error']:12.3f}"
+        )
+    return {
+        "random_rigs": args.random_rigs,
+        "seeds": [args.seed0, args.seed0 + args.random_rigs - 1],
+        "duration_s": args.duration,
+        "substeps": args.substeps,
+        "wall_s": time.perf_counter() - t0,
+        "coverage": table,
+        "fits": [{n: list(v) for n, v in f.items()} for f in fits],
+        "note": "effect-free synthetic rigs (tsa_jax.synth, experiments/scenarios.py), one fit each from the "
+        "fit command's defaults; (estimate, truth, se) per parameter in fits",
+    }
+
+
+def noise_seeds(args) -> dict:
     methods = args.methods.split(",")
     rows = {m: [] for m in methods}
     t0 = time.perf_counter()
     truth = None
+    if args.rig_seed is None:
+        base = SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024)
+    else:
+        rig, values = scenarios.random_rig(np.random.default_rng(args.rig_seed))
+        base = scenarios.config(rig, values, seed=args.rig_seed, duration=args.duration)
     for k in range(args.seeds):
-        log, doc = generate(
-            SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024, noise_seed=1000 + k)
-        )
+        log, doc = generate(dataclasses.replace(base, noise_seed=1000 + k))
         truth = doc["truth"]["values"]
         rng = np.random.default_rng(5)
         start = {n: truth[n] * (1 + 0.3 * rng.choice([-1.0, 1.0])) for n in I.BASELINE_FREE}
-        res = I.fit_logs([log], start=start, options=I.FitOptions(progress=False))
+        res = I.fit_logs([log], start=start, options=I.FitOptions(substeps=args.substeps, progress=False))
         for m in methods:
             unc = res.uncertainty if m == "cluster" else I.uncertainty(res, method=m)
             rows[m].append({n: (res.values[n], unc.stderr.get(n)) for n in res.free})
         done = ", ".join(f"{n} {100 * (res.values[n] / truth[n] - 1):+.2f}%" for n in ("R", "K_t", "r", "k_s"))
         print(f"seed {k + 1:2d}/{args.seeds}: loss {res.loss:.3f}, {res.wall_s:5.1f} s; {done}", flush=True)
     by_method = {m: _summary(rows[m], truth, f"method {m}") for m in methods}
-    result = {
+    return {
         "seeds": args.seeds,
         "duration_s": args.duration,
-        "rig": RIG.to_dict(),
-        "values": VALUES,
+        "substeps": args.substeps,
+        "rig": base.rig.to_dict(),
+        "rig_seed": args.rig_seed,
+        "values": dict(base.values),
         "wall_s": time.perf_counter() - t0,
         "methods": methods,
         "parameters": by_method[methods[0]],
         "by_method": {m: v for m, v in by_method.items() if m != methods[0]},
         "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; start 30 % off",
     }
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--rig-seed", type=int, help="noise seeds of this random rig (scenarios.random_rig) instead")
+    p.add_argument("--random-rigs", type=int, help="instead: this many random effect-free rigs, one fit each")
+    p.add_argument("--seed0", type=int, default=8000, help="with --random-rigs: the first rig's seed")
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    p.add_argument("--methods", default="cluster", help="uncertainty methods, comma-separated (cluster, gn, channels)")
+    p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_calibration.json")
+    args = p.parse_args(argv)
+    if args.random_rigs is not None and args.random_rigs < 2:
+        p.error("--random-rigs: at least 2")
+    if args.seeds < 2 or args.substeps < 1:
+        p.error("--seeds must be at least 2 and --substeps positive")
+    result = random_rigs(args) if args.random_rigs else noise_seeds(args)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.output}")

@@ -29,7 +29,12 @@ def parser() -> Parser:
     f.add_argument("--free", help="comma-separated parameters to fit (default: the baseline but p0)")
     f.add_argument("--effects", default="", help="comma-separated catalogue effects to include and fit")
     f.add_argument("--window", type=float, default=2.0, help="multiple-shooting window [s] (default 2)")
-    f.add_argument("--substeps", type=int, default=5, help="integration substeps per sample (default 5)")
+    # 10 (1 ms at 100 Hz), not the library's 5: on 24 random rigs the whole-log
+    # fit's J, r and k_s then lay within 2 standard errors of the truth on 14
+    # rather than 8, k_s a median 1.2 % off rather than 2.3 % (fit_calibration.py
+    # --random-rigs); the diagnosis keeps 5 (blind run 35 at 10: the same
+    # decisions, 38 % slower, no better covered)
+    f.add_argument("--substeps", type=int, default=10, help="integration substeps per sample (default 10)")
     f.add_argument(
         "--one-start",
         action="store_true",
