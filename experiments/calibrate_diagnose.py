@@ -46,8 +46,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     for k in range(args.logs):
         seed = args.seed0 + k
-        rig, values = scenarios.random_rig(np.random.default_rng(seed))
-        log, _ = generate(scenarios.config(rig, values, seed=seed))
+        log, _ = generate(scenarios.effect_free(seed))
         rep = diagnose_log(log, f"control-{k}", progress=False, force_correction=not args.catalogue_only)
         st = rep["statistics"]
         rows.append(

@@ -1,7 +1,7 @@
 """How wide the fit's optimum is along k_s, beyond its curvature: a candidate
 for honest errors of the string's stiffness (not used by the fit).
 
-    python experiments/fit_basin.py [--random-rigs 24] [--seed0 8000] [--offsets -8,-4,-2,2,4,8] [-o PATH]
+    python experiments/fit_basin.py [--random-rigs 24] [--seed0 8000] [--offsets=-8,-4,-2,2,4,8] [-o PATH]
 
 Effect-free random rigs of the blind benchmark's kind (as `fit_calibration.py
 --random-rigs`). Each log is fitted (the fit command's substeps and starts, no
@@ -19,7 +19,6 @@ within 2 of max(cluster, basin). Synthetic rigs (tsa_jax.synth), not real ones.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -34,7 +33,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
-from fit_profile import sum_of_squares  # noqa: E402
+from fit_profile import held_rise, pooled_error, sum_of_squares  # noqa: E402
 
 import identification as I  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
@@ -45,20 +44,8 @@ def basin(log, offsets, substeps) -> dict:
     opts = I.FitOptions(substeps=substeps, progress=False, every_start=True, reweight=False)
     free = I.fit_logs([log], options=opts)
     base = sum_of_squares(free)
-    gn = I.uncertainty(free, method="gn")
-    j = gn.names.index("k_s")
-    se_z = math.sqrt(gn.cov_z[j, j])
-    s2tau = gn.noise_scale**2 * gn.autocorrelation_time
-    held = tuple(n for n in I.BASELINE_FREE if n != "k_s")
-    one = dataclasses.replace(opts, every_start=False, equation_error_start=False)
-    points = []
-    for c in offsets:
-        start = {n: v for n, v in free.values.items() if n != "p0"}
-        start["k_s"] = free.values["k_s"] * math.exp(c * se_z)
-        res = I.fit_logs([log], free=held, start=start, options=one)
-        if not np.allclose(np.asarray(res.problem.weight), np.asarray(free.problem.weight)):
-            raise RuntimeError("a held fit's weights differ from the free fit's: sums not comparable")
-        points.append((c, sum_of_squares(res) - base))
+    se_z, s2tau = pooled_error(I.uncertainty(free, method="gn"), "k_s")
+    points = [(c, held_rise(log, free, base, "k_s", free.values["k_s"] * math.exp(c * se_z), opts)[1]) for c in offsets]
     c, d = (np.array(v) for v in zip(*points, strict=True))
     up = d > 0
     a = float(np.sum(d[up] * c[up] ** 2) / np.sum(c[up] ** 4)) if up.any() else math.nan
@@ -78,7 +65,11 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--random-rigs", type=int, default=24)
     p.add_argument("--seed0", type=int, default=8000)
-    p.add_argument("--offsets", default="-8,-4,-2,2,4,8", help="k_s offsets in its gn errors, comma-separated")
+    p.add_argument(
+        "--offsets",
+        default="-8,-4,-2,2,4,8",
+        help="k_s offsets in its gn errors, comma-separated (--offsets=-8,8 when the first is negative)",
+    )
     p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_basin.json")
@@ -89,8 +80,7 @@ def main(argv=None):
     rows, t0 = [], time.perf_counter()
     for k in range(args.random_rigs):
         seed = args.seed0 + k
-        rig, values = scenarios.random_rig(np.random.default_rng(seed))
-        log, doc = generate(scenarios.config(rig, values, seed=seed, duration=args.duration))
+        log, doc = generate(scenarios.effect_free(seed, args.duration))
         row = {"seed": seed, "truth": doc["truth"]["values"]["k_s"], **basin(log, offsets, args.substeps)}
         err = row["k_s"] - row["truth"]
         row["z_cluster"] = err / row["se_cluster"]

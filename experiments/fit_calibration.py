@@ -103,8 +103,7 @@ def random_rigs(args) -> dict:
     options = I.FitOptions(substeps=args.substeps, progress=False, every_start=True)
     for k in range(args.random_rigs):
         seed = args.seed0 + k
-        rig, values = scenarios.random_rig(np.random.default_rng(seed))
-        log, doc = generate(scenarios.config(rig, values, seed=seed, duration=args.duration))
+        log, doc = generate(scenarios.effect_free(seed, args.duration))
         truth = doc["truth"]["values"]
         res = I.fit_logs([log], options=options)
         se = res.uncertainty.stderr
@@ -143,8 +142,7 @@ def noise_seeds(args) -> dict:
     if args.rig_seed is None:
         base = SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024)
     else:
-        rig, values = scenarios.random_rig(np.random.default_rng(args.rig_seed))
-        base = scenarios.config(rig, values, seed=args.rig_seed, duration=args.duration)
+        base = scenarios.effect_free(args.rig_seed, args.duration)
     for k in range(args.seeds):
         log, doc = generate(dataclasses.replace(base, noise_seed=1000 + k))
         truth = doc["truth"]["values"]

@@ -1,7 +1,7 @@
 """The fit's sum of squares along one parameter, against the quadratic its
 standard error implies.
 
-    python experiments/fit_profile.py [--rig-seed 8001] [--param k_s] [--offsets -10,-5,0,5] [--substeps 10] [-o PATH]
+    python experiments/fit_profile.py [--rig-seed 8001] [--param k_s] [--offsets=-10,-5,0,5] [--substeps 10] [-o PATH]
 
 One effect-free random rig of the blind benchmark's kind (experiments/scenarios.py,
 as `fit_calibration.py --random-rigs` draws them). The log is fitted with every
@@ -51,12 +51,38 @@ def sum_of_squares(res) -> float:
     return float(r @ r)
 
 
+def pooled_error(gn, param: str) -> tuple[float, float]:
+    """(se_z, s^2 tau) from a fit's pooled Gauss-Newton uncertainty `gn`
+    (`method="gn"`): `param`'s error in its fitted coordinate z = log p, and
+    the scale of the curvature's bowl, whose rise at dz is s^2 tau (dz / se_z)^2."""
+    j = gn.names.index(param)
+    return math.sqrt(gn.cov_z[j, j]), gn.noise_scale**2 * gn.autocorrelation_time
+
+
+def held_rise(log, free, base: float, param: str, value: float, options):
+    """The fit of `log` with `param` held at `value` and the rest refitted from
+    the free fit `free`'s optimum (one start, `options` otherwise; they must keep
+    the weights, no reweighting), and the rise of its sum of squares over
+    `free`'s, `base`."""
+    start = {n: v for n, v in free.values.items() if n != "p0"}
+    start[param] = value
+    one = dataclasses.replace(options, every_start=False, equation_error_start=False)
+    res = I.fit_logs([log], free=tuple(n for n in I.BASELINE_FREE if n != param), start=start, options=one)
+    if not np.allclose(np.asarray(res.problem.weight), np.asarray(free.problem.weight)):
+        raise RuntimeError("a held fit's weights differ from the free fit's: sums not comparable")
+    return res, sum_of_squares(res) - base
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rig-seed", type=int, default=8001)
     p.add_argument("--noise-seed", type=int, default=1000)
     p.add_argument("--param", default="k_s")
-    p.add_argument("--offsets", default="-10,-7.5,-5,-2.5,0,2.5,5", help="percent of the truth, comma-separated")
+    p.add_argument(
+        "--offsets",
+        default="-10,-7.5,-5,-2.5,0,2.5,5",
+        help="percent of the truth, comma-separated (--offsets=-10,0 when the first is negative)",
+    )
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_profile.json")
@@ -64,9 +90,9 @@ def main(argv=None):
     if args.param not in I.BASELINE_FREE:
         p.error(f"--param: one of {', '.join(I.BASELINE_FREE)}")
     offsets = [float(s) / 100 for s in args.offsets.split(",")]
-    rig, values = scenarios.random_rig(np.random.default_rng(args.rig_seed))
-    cfg = scenarios.config(rig, values, seed=args.rig_seed, duration=args.duration)
-    log, doc = generate(dataclasses.replace(cfg, noise_seed=args.noise_seed))
+    log, doc = generate(
+        dataclasses.replace(scenarios.effect_free(args.rig_seed, args.duration), noise_seed=args.noise_seed)
+    )
     truth = doc["truth"]["values"]
     opts = I.FitOptions(
         substeps=args.substeps, progress=False, every_start=True, reweight=False, rtol=1e-10, atol=1e-10, max_steps=200
@@ -75,9 +101,7 @@ def main(argv=None):
     free = I.fit_logs([log], options=opts)
     base = sum_of_squares(free)
     gn = I.uncertainty(free, method="gn")
-    j = gn.names.index(args.param)
-    se_z = math.sqrt(gn.cov_z[j, j])
-    s2, tau = gn.noise_scale**2, gn.autocorrelation_time
+    se_z, s2tau = pooled_error(gn, args.param)
     z_hat = math.log(free.values[args.param])
     print(
         f"free fit: {args.param} {100 * (free.values[args.param] / truth[args.param] - 1):+.3f} % of the truth, "
@@ -85,20 +109,14 @@ def main(argv=None):
         f"{100 * free.uncertainty.stderr[args.param] / free.values[args.param]:.3f} %; sum of squares {base:.2f}",
         flush=True,
     )
-    held = tuple(n for n in I.BASELINE_FREE if n != args.param)
-    one = dataclasses.replace(opts, every_start=False, equation_error_start=False)
     points = []
     for d in offsets:
-        start = {k: v for k, v in free.values.items() if k != "p0"}
-        start[args.param] = truth[args.param] * (1 + d)
-        res = I.fit_logs([log], free=held, start=start, options=one)
-        if not np.allclose(np.asarray(res.problem.weight), np.asarray(free.problem.weight)):
-            raise RuntimeError("the profile fit's weights differ from the free fit's: sums not comparable")
-        dz = math.log(start[args.param]) - z_hat
+        res, rise = held_rise(log, free, base, args.param, truth[args.param] * (1 + d), opts)
+        dz = math.log(truth[args.param] * (1 + d)) - z_hat
         point = {
             "offset": d,
-            "delta_sum_of_squares": sum_of_squares(res) - base,
-            "quadratic_delta": s2 * tau * (dz / se_z) ** 2,
+            "delta_sum_of_squares": rise,
+            "quadratic_delta": s2tau * (dz / se_z) ** 2,
             "z_from_optimum": dz / se_z,
             "others_rel": {n: res.values[n] / truth[n] - 1 for n in ("J", "r", "K_t")},
         }
@@ -119,7 +137,7 @@ def main(argv=None):
         "gn_rel_stderr": se_z,
         "cluster_stderr": free.uncertainty.stderr[args.param],
         "noise_scale": gn.noise_scale,
-        "autocorrelation_time": tau,
+        "autocorrelation_time": gn.autocorrelation_time,
         "sum_of_squares": base,
         "points": points,
         "wall_s": time.perf_counter() - t0,

@@ -43,6 +43,13 @@ def random_rig(rng: np.random.Generator) -> tuple[RigConfig, dict]:
     return rig, values
 
 
+def effect_free(seed: int, duration: float = 60.0) -> SynthConfig:
+    """The effect-free log of random rig `seed` (rig, values and excitation
+    all from that one seed), as the calibrations draw them."""
+    rig, values = random_rig(np.random.default_rng(seed))
+    return config(rig, values, seed, duration)
+
+
 def log_between(lo: float, hi: float, fraction: float) -> float:
     """The size `fraction` of the way from `lo` to `hi` on a log scale."""
     return float(math.exp(math.log(lo) + fraction * (math.log(hi) - math.log(lo))))
