@@ -1,6 +1,7 @@
 """Blind benchmark of `diagnose`: logs drawn at run time, the truth kept from it.
 
-    python experiments/blind_benchmark.py [--per-effect 4] [--controls 6] [--hidden 2] [--duration 60] [-o PATH]
+    python experiments/blind_benchmark.py [--per-effect 4] [--controls 6] [--hidden 2] [--duration 60]
+        [--x-phase random] [-o PATH]
     python experiments/blind_benchmark.py --summarise RUN.json   # recompute a finished run's summary
     python experiments/blind_benchmark.py --rerun RUN.json --kinds cable -o NEW.json  # those cases, this code
 
@@ -20,6 +21,9 @@ far the correction's region sets in from a cable's knee, and its overlap with a
 sticky stretch) and improved >= 30 % by the learned correction, beside what
 the mechanism's own term is worth on the validation span (the true model
 against itself without it: not detectable under the correction's margin).
+`--x-phase random` draws each log's linear-encoder grid against the rest (in
+quanta, uniform in [-0.5, 0.5), `SynthConfig.x_phase`), as a real rig's lies;
+the default, 0, puts a grid point on the rest, as every run before 37.
 `--rerun`
 diagnoses chosen cases of a finished run again, with the present code, on the
 same logs. Synthetic rigs, not real ones.
@@ -58,8 +62,10 @@ TRUTHS = list(EFFECT_NAMES) + ["control"]  # what a case can hold (rows of the c
 OFF_CATALOGUE = ("sticky", "cable")  # mechanisms outside the catalogue (scenarios.hidden_mechanism)
 
 
-def draw_case(kind, rng, fraction=None, duration=60.0):
-    """The synthetic rig's configuration of one case and what is true of it."""
+def draw_case(kind, rng, fraction=None, duration=60.0, x_phase="0"):
+    """The synthetic rig's configuration of one case and what is true of it;
+    `x_phase` as the option (with `random`, the case's last draw, so that the
+    rest of the case is drawn as without it)."""
     rig, values = scenarios.random_rig(rng)
     seed = int(rng.integers(1 << 31))
     truth = {"kind": kind}
@@ -74,11 +80,15 @@ def draw_case(kind, rng, fraction=None, duration=60.0):
     cfg = dataclasses.replace(
         scenarios.config(rig, values, seed, duration=duration, hidden=hidden), noise_seed=int(rng.integers(1 << 31))
     )
+    phase = float(rng.uniform(-0.5, 0.5)) if x_phase == "random" else float(x_phase)
+    if phase:
+        cfg = dataclasses.replace(cfg, x_phase=phase)
+        truth["x_phase"] = phase
     return cfg, truth
 
 
-def run_case(kind, rng, fraction=None, duration=60.0):
-    cfg, truth = draw_case(kind, rng, fraction, duration)
+def run_case(kind, rng, fraction=None, duration=60.0, x_phase="0"):
+    cfg, truth = draw_case(kind, rng, fraction, duration, x_phase)
     log, truth_doc = generate(cfg)
     t0 = time.perf_counter()
     rep = diagnose_log(log, f"{kind}.csv", progress=False)
@@ -143,10 +153,12 @@ def oracle(log, truth_doc, kind, base, cfg) -> dict:
     # are kept where the string's axial mode is resolved; blind run 29's
     # 3.9e3 1/m stiffening overflowed there): then at twice as many, up to 40.
     opts = DEFAULT_OPTIONS
-    loss = validation_loss(log, truth_doc["truth"]["values"], effects, options=opts, hidden=hidden)["val_loss"]
+    # the true rest offset: the load rests at x = 0, read x_phase quanta off
+    values = {**truth_doc["truth"]["values"], "x_zero": cfg.x_phase * log.meta.sensors["x_m"]["quantum"]}
+    loss = validation_loss(log, values, effects, options=opts, hidden=hidden)["val_loss"]
     while not np.isfinite(loss) and opts.substeps < 40:
         opts = dataclasses.replace(opts, substeps=2 * opts.substeps)
-        loss = validation_loss(log, truth_doc["truth"]["values"], effects, options=opts, hidden=hidden)["val_loss"]
+        loss = validation_loss(log, values, effects, options=opts, hidden=hidden)["val_loss"]
     gain = 1 - loss / base
     margin = CORRECTION_REL if kind in OFF_CATALOGUE else ACCEPT_REL
     out = {"oracle_val_loss": loss, "oracle_reduction": gain, "detectable": bool(gain > margin)}
@@ -159,7 +171,7 @@ def oracle(log, truth_doc, kind, base, cfg) -> dict:
         # does not reach the mechanism (blind run 22's case 8: a cable's knee
         # above every validation position) that is all of it, and no learned
         # correction can be confirmed there.
-        without = validation_loss(log, truth_doc["truth"]["values"], effects, options=opts)["val_loss"]
+        without = validation_loss(log, values, effects, options=opts)["val_loss"]
         out["mechanism_gain"] = 1 - loss / without
         out["detectable"] = bool(gain > margin and out["mechanism_gain"] > margin)
     return out
@@ -221,6 +233,9 @@ def main(argv=None):
     p.add_argument("--hidden", type=int, default=2, help="cases per off-catalogue mechanism")
     p.add_argument("--duration", type=float, default=60.0, help="seconds per log (100 Hz)")
     p.add_argument("--entropy", type=int, help="repeat a run (default: fresh OS entropy)")
+    p.add_argument(
+        "--x-phase", default="0", help="the x encoder's grid against the rest, in quanta, or 'random' (per log)"
+    )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "blind_benchmark.json")
     p.add_argument("--summarise", type=Path, help="recompute the summary of a finished run's JSON (its cases)")
     p.add_argument(
@@ -234,11 +249,16 @@ def main(argv=None):
         p.error("--add-oracle needs --summarise RUN.json")
     if (args.kinds or args.cases) and not args.rerun:
         p.error("--kinds and --cases need --rerun RUN.json")
+    try:
+        scenarios.x_phase(args.x_phase, 0)
+    except ValueError as e:
+        p.error(str(e))
     if args.rerun:
         return rerun(args)
     if args.summarise:
         old = add_oracle(args.summarise, args) if args.add_oracle else json.loads(args.summarise.read_text())
         args.duration = old["duration_s"]
+        args.x_phase = old.get("plan", {}).get("x_phase", "0")
         results = summarise(old["cases"], np.random.SeedSequence(old["entropy"]), args, old["wall_s"], old["complete"])
         args.summarise.write_text(json.dumps(results, indent=2, default=float) + "\n")
         report(results)
@@ -249,7 +269,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     planned = list(_plan(ss, args))
     for j, (kind, frac, rng_case) in enumerate(planned):
-        case = run_case(kind, rng_case, frac, args.duration)
+        case = run_case(kind, rng_case, frac, args.duration, args.x_phase)
         cases.append(case)
         tag = f"{case['truth'].get('size', ''):.3g}" if "size" in case["truth"] else ""
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
@@ -282,7 +302,7 @@ def add_oracle(path: Path, args) -> dict:
     oracle (the true model's validation loss) without diagnosing again."""
     old, _, recorded = _recorded(path, args)
     for case, kind, frac, rng_case in recorded:
-        cfg, truth = draw_case(kind, rng_case, frac, old["duration_s"])
+        cfg, truth = draw_case(kind, rng_case, frac, old["duration_s"], args.x_phase)
         if truth != case["truth"]:
             raise ValueError(f"{path}: case {truth} does not regenerate as recorded ({case['truth']}); wrong plan?")
         log, truth_doc = generate(cfg)
@@ -321,6 +341,7 @@ def _recorded(path: Path, args):
     for key in ("per_effect", "controls", "hidden"):
         setattr(args, key, old.get("plan", {}).get(key, getattr(args, key)))
     args.duration = old["duration_s"]
+    args.x_phase = old.get("plan", {}).get("x_phase", "0")
     ss = np.random.SeedSequence(old["entropy"])
     return old, ss, [(case, *rest) for case, rest in zip(old["cases"], _plan(ss, args), strict=False)]
 
@@ -341,7 +362,7 @@ def rerun(args) -> int:
         raise SystemExit(f"{args.rerun}: no case of the run matches --kinds/--cases")
     cases, t0 = [], time.perf_counter()
     for j, (was, kind, frac, rng_case) in enumerate(chosen):
-        case = run_case(kind, rng_case, frac, args.duration)
+        case = run_case(kind, rng_case, frac, args.duration, args.x_phase)
         if case["truth"] != was["truth"]:
             raise ValueError(f"{args.rerun}: case {case['truth']} does not regenerate as recorded ({was['truth']})")
         case["recorded"] = {k: was.get(k) for k in ("accepted", "reduction", "correction")}
@@ -462,7 +483,12 @@ def summarise(cases, ss, args, wall, complete):
         ],
         "wall_s": wall,
         "complete": complete,
-        "plan": {"per_effect": args.per_effect, "controls": args.controls, "hidden": args.hidden},
+        "plan": {
+            "per_effect": args.per_effect,
+            "controls": args.controls,
+            "hidden": args.hidden,
+            "x_phase": args.x_phase,
+        },
         "duration_s": args.duration,
         "wall_per_case_s": {
             "median": float(np.median([c["wall_s"] for c in cases])),

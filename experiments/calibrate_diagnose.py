@@ -1,6 +1,6 @@
 """Calibrate the diagnosis' acceptance thresholds on effect-free synthetic logs.
 
-    python experiments/calibrate_diagnose.py [--logs 12] [--seed0 5000] [--catalogue-only] [-o PATH]
+    python experiments/calibrate_diagnose.py [--logs 12] [--seed0 5000] [--catalogue-only] [--x-phase random] [-o PATH]
 
 Random rigs (experiments/scenarios.py) with nothing missing from the baseline;
 for each: the best candidate's validation-loss improvement, the strongest
@@ -9,7 +9,9 @@ learned correction (forced to run). Noise alone produced these; the thresholds
 in identification/_thresholds.py sit above them (printed as suggestions). Seeds
 5000.. are used here only; the blind benchmark draws its own at run time.
 `--catalogue-only` skips the forced correction (about a tenth of the time per
-log), for many logs' worth of the candidates' spurious gains.
+log), for many logs' worth of the candidates' spurious gains. `--x-phase`:
+the linear encoder's grid against the rest, in quanta, or `random` per log
+(`scenarios.x_phase`; default 0, a grid point on it, as the blind benchmark).
 """
 
 from __future__ import annotations
@@ -40,18 +42,25 @@ def main(argv=None):
     p.add_argument("--logs", type=int, default=12)
     p.add_argument("--seed0", type=int, default=5000, help="first log's seed (log k: seed0 + k)")
     p.add_argument("--catalogue-only", action="store_true", help="do not force the learned correction")
+    p.add_argument("--x-phase", default="0", help="the x encoder's grid against the rest, in quanta, or 'random'")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "calibrate_diagnose.json")
     args = p.parse_args(argv)
+    try:
+        scenarios.x_phase(args.x_phase, 0)
+    except ValueError as e:
+        p.error(str(e))
     rows = []
     t0 = time.perf_counter()
     for k in range(args.logs):
         seed = args.seed0 + k
-        log, _ = generate(scenarios.effect_free(seed))
+        phase = scenarios.x_phase(args.x_phase, seed)
+        log, _ = generate(scenarios.effect_free(seed, x_phase=phase))
         rep = diagnose_log(log, f"control-{k}", progress=False, force_correction=not args.catalogue_only)
         st = rep["statistics"]
         rows.append(
             {
                 "seed": seed,
+                "x_phase": phase,
                 "best_gain": st["best_gain"],
                 "best": max(rep["findings"], key=lambda f: f["improvement"])["effect"],
                 "structure_z_baseline": st["structure_z_baseline"],
@@ -72,7 +81,7 @@ def main(argv=None):
         print(
             f"control {k + 1}/{args.logs}: best {r['best']} {100 * r['best_gain']:+.2f} %, structure z "
             f"{r['structure_z_final']:.1f} ({r['pattern']}), correction {100 * (r['correction_gain'] or 0):+.2f} %, "
-            f"{r['wall_s']:.0f} s",
+            f"accepted {', '.join(r['accepted']) or 'none'}, {r['wall_s']:.0f} s",
             flush=True,
         )
     g = np.array([r["best_gain"] for r in rows])
@@ -94,6 +103,7 @@ def main(argv=None):
         "wall_s": time.perf_counter() - t0,
         "best_gain_quantiles": {q: float(np.quantile(g, float(q))) for q in ("0.5", "0.9")},
         "catalogue_only": args.catalogue_only,
+        "x_phase": args.x_phase,
         "seeds": [args.seed0, args.seed0 + args.logs - 1],
         "note": "effect-free synthetic logs (tsa_jax.synth), random rigs",
     }

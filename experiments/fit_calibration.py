@@ -2,7 +2,7 @@
 or single fits of many random rigs.
 
     python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--methods cluster,gn,channels] [-o PATH]
-    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [-o PATH]
+    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [--x-phase random] [-o PATH]
 
 Noise seeds: the same rig, excitation and start (30 % off the truth); only the
 sensor noise differs between runs. The rig is a fixed one, or with
@@ -17,6 +17,10 @@ Random rigs (`--random-rigs`): effect-free rigs of the blind benchmark's kind
 (seeds seed0..), each log fitted once as `identification fit` does (nominal
 start, both starts, the cluster sandwich); per parameter the coverage, the
 median and largest |error| / standard error, and the median relative error.
+`--x-phase`: the linear encoder's grid against the true rest position, in
+quanta (`SynthConfig.x_phase`): 0, the synthetic rig's default, puts a grid
+point on it; `random` draws it per rig, uniform in [-0.5, 0.5), as a real
+rig's encoder lies. (The rest offset `x_zero` the fit adds is not scored.)
 
 The rigs are simulated (tsa_jax.synth), not real ones.
 """
@@ -99,15 +103,16 @@ def coverage(fits) -> dict:
 
 
 def random_rigs(args) -> dict:
-    fits, t0 = [], time.perf_counter()
+    fits, phases, t0 = [], [], time.perf_counter()
     options = I.FitOptions(substeps=args.substeps, progress=False, every_start=True)
     for k in range(args.random_rigs):
         seed = args.seed0 + k
-        log, doc = generate(scenarios.effect_free(seed, args.duration))
+        phases.append(scenarios.x_phase(args.x_phase, seed))
+        log, doc = generate(scenarios.effect_free(seed, args.duration, phases[-1]))
         truth = doc["truth"]["values"]
         res = I.fit_logs([log], options=options)
         se = res.uncertainty.stderr
-        fits.append({n: (res.values[n], truth[n], se.get(n)) for n in res.free})
+        fits.append({n: (res.values[n], truth[n], se.get(n)) for n in res.free if n in truth})
         z = " ".join(
             f"{n} {(v - t) / s:+.1f}" if s else f"{n} -" for n, (v, t, s) in fits[-1].items() if n in ("J", "r", "k_s")
         )
@@ -126,6 +131,8 @@ def random_rigs(args) -> dict:
         "seeds": [args.seed0, args.seed0 + args.random_rigs - 1],
         "duration_s": args.duration,
         "substeps": args.substeps,
+        "x_phase": args.x_phase,
+        "x_phases": phases,
         "wall_s": time.perf_counter() - t0,
         "coverage": table,
         "fits": [{n: list(v) for n, v in f.items()} for f in fits],
@@ -151,7 +158,7 @@ def noise_seeds(args) -> dict:
         res = I.fit_logs([log], start=start, options=I.FitOptions(substeps=args.substeps, progress=False))
         for m in methods:
             unc = res.uncertainty if m == "cluster" else I.uncertainty(res, method=m)
-            rows[m].append({n: (res.values[n], unc.stderr.get(n)) for n in res.free})
+            rows[m].append({n: (res.values[n], unc.stderr.get(n)) for n in res.free if n in truth})
         done = ", ".join(f"{n} {100 * (res.values[n] / truth[n] - 1):+.2f}%" for n in ("R", "K_t", "r", "k_s"))
         print(f"seed {k + 1:2d}/{args.seeds}: loss {res.loss:.3f}, {res.wall_s:5.1f} s; {done}", flush=True)
     by_method = {m: _summary(rows[m], truth, f"method {m}") for m in methods}
@@ -178,6 +185,11 @@ def main(argv=None):
     p.add_argument("--seed0", type=int, default=8000, help="with --random-rigs: the first rig's seed")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    p.add_argument(
+        "--x-phase",
+        default="0",
+        help="with --random-rigs: the linear encoder's grid against the true rest, in quanta, or 'random' (per rig)",
+    )
     p.add_argument("--methods", default="cluster", help="uncertainty methods, comma-separated (cluster, gn, channels)")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_calibration.json")
     args = p.parse_args(argv)
@@ -185,6 +197,10 @@ def main(argv=None):
         p.error("--random-rigs: at least 2")
     if args.seeds < 2 or args.substeps < 1:
         p.error("--seeds must be at least 2 and --substeps positive")
+    try:
+        scenarios.x_phase(args.x_phase, 0)
+    except ValueError as e:
+        p.error(str(e))
     result = random_rigs(args) if args.random_rigs else noise_seeds(args)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")

@@ -3,6 +3,7 @@ the blind benchmark (each draws with its own seeds)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -43,11 +44,25 @@ def random_rig(rng: np.random.Generator) -> tuple[RigConfig, dict]:
     return rig, values
 
 
-def effect_free(seed: int, duration: float = 60.0) -> SynthConfig:
+def effect_free(seed: int, duration: float = 60.0, x_phase: float = 0.0) -> SynthConfig:
     """The effect-free log of random rig `seed` (rig, values and excitation
-    all from that one seed), as the calibrations draw them."""
+    all from that one seed), as the calibrations draw them; `x_phase` as
+    `SynthConfig`'s (the linear encoder's grid against the rest, in quanta)."""
     rig, values = random_rig(np.random.default_rng(seed))
-    return config(rig, values, seed, duration)
+    return dataclasses.replace(config(rig, values, seed, duration), x_phase=x_phase)
+
+
+def x_phase(arg: str, seed: int) -> float:
+    """An `--x-phase` option's value for log `seed`: the number given, or with
+    `random` a draw uniform in [-0.5, 0.5) from the seed (a real rig's linear
+    encoder lies anywhere against the rest; the synthetic rig's default, 0,
+    puts a grid point on it). ValueError outside [-0.5, 0.5]."""
+    if arg == "random":
+        return float(np.random.default_rng([seed, 7]).uniform(-0.5, 0.5))
+    value = float(arg)
+    if not -0.5 <= value <= 0.5:
+        raise ValueError(f"--x-phase: a number in [-0.5, 0.5] or 'random', got {arg!r}")
+    return value
 
 
 def log_between(lo: float, hi: float, fraction: float) -> float:

@@ -32,7 +32,6 @@ from ._stage import (
     _problems,
     _validation,
 )
-from ._tsa import TSAFitModel
 
 
 @dataclasses.dataclass
@@ -54,7 +53,7 @@ def _with_extra(models, extra, specs) -> list:
     """The fit models with `extra` as their plant's term outside the catalogue
     (`TSAPlant.extra`), its weights named by `specs` (`Params.extra`'s order)."""
     return [
-        TSAFitModel(plant=T.TSAPlant(m.plant.rig, terms=m.plant.terms, extra=extra), rest=m.rest, extra_specs=specs)
+        dataclasses.replace(m, plant=T.TSAPlant(m.plant.rig, terms=m.plant.terms, extra=extra), extra_specs=specs)
         for m in models
     ]
 
@@ -72,11 +71,12 @@ def correction_problems(log, free, values, accepted, opts, n_train, n, sigma) ->
     free_c = tuple(free) + wn
     values = {**values, **held, **{w: 0.0 for w in wn}}
     mask = np.concatenate([_mask(free, accepted), np.ones(len(wn))])
-    prior = np.concatenate([np.zeros(len(free)), np.full(len(wn), 0.5)])
     group = max(lib.size(g) for g in GROUPS)
     train, st_t, val, st_v = _problems(
         models, datas, free_c, values, opts, n_train, n, mask, sigma, _most_active(free, group)
     )
+    # the model's own priors (the rest offset's) stay on the first `free`
+    prior = np.concatenate([np.asarray(train.prior)[: len(free)], np.full(len(wn), 0.5)])
     train = eqx.tree_at(lambda q: q.prior, train, jnp.asarray(prior, train.prior.dtype))
     z0 = initial_point(train, values)[0]
     quanta = np.stack([d.quanta for d in datas])

@@ -79,6 +79,7 @@ from ._thresholds import (
     SECOND_REL,
     STRUCTURE_Z,
 )
+from ._tsa import REST_OFFSET
 from ._unhidden import unhidden
 from ._withdraw import _against_refit, _withdraw
 
@@ -117,7 +118,8 @@ def validation_loss(
     it (windows from the data's states); effects not named are off. With a
     synthetic log's true values and effects, this is the loss a perfect
     diagnosis would reach: the effect is detectable at all only where it beats
-    the baseline by the acceptance margin. `hidden = (mechanism, weights)` adds
+    the baseline by the acceptance margin. `values` may hold the rest offset
+    (`x_zero`; else 0). `hidden = (mechanism, weights)` adds
     a mechanism outside the catalogue as the plant's `extra` term (one of
     `tsa_jax.synth._hidden`, as the log was generated with)."""
     unknown = [e for e in effects if e not in EFFECTS]
@@ -138,8 +140,15 @@ def validation_loss(
         start, values = {**start, **named}, {**values, **named}
     own = _own(effects)
     # the other effects are off, whatever `values` holds for them
-    vals = {**start, **{k: float(v) for k, v in values.items() if k in start and (k not in EFFECT_PARAMS or k in own)}}
-    free = BASELINE_FREE + EFFECT_PARAMS
+    vals = {
+        **start,
+        **{
+            k: float(v)
+            for k, v in values.items()
+            if (k in start and (k not in EFFECT_PARAMS or k in own)) or k == REST_OFFSET
+        },
+    }
+    free = BASELINE_FREE + (REST_OFFSET,) + EFFECT_PARAMS
     mask = _mask(free, effects)
     sigma = np.stack([d.sigma for d in datas])
     _, _, val, _ = _problems(models, datas, free, vals, options, n_train, n, mask, sigma)
@@ -192,7 +201,7 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     def loc(y, effects=()):
         m = jnp.asarray(_mask(train.free, effects))
         tr, va = (eqx.tree_at(lambda q: q.mask, p, m) for p in (train, val))
-        return _locate(tr, st_t, y, va, st_v, n, log.t, states, sigma_noise, dt)
+        return _locate(tr, st_t, y, va, st_v, n, log.t, states, sigma_noise, dt, (log.x, float(datas[0].quanta[2])))
 
     y_base = base.solution
     stages = {(): Stage((), y_base, base.values, _validation(val, y_base[0], mask0))}
@@ -532,13 +541,18 @@ def _leaders_together(models, datas, free, leaders, singles, base: Stage, train,
     return None
 
 
-def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt):
+def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt, x_read):
     """Residual patterns of the training span (there each window's initial state
     is estimated with the fit, so a residual is the model's, not the state
-    estimate's); the series covers the whole log (validation: predicted)."""
+    estimate's); the series covers the whole log (validation: predicted).
+    `x_read = (readings, quantum)` of the linear encoder: over its dwells only
+    the load position's residual beyond half a quantum counts
+    (`L.beyond_quantum`)."""
     series = _series(train, st_t, y, val, st_v, y[0], n)
     ok = np.all(np.isfinite(series), axis=1) & (np.arange(n) < st_v[0])
     res = {c: series[ok, k] for k, c in enumerate(L.CHANNELS)}
+    x_dwelt = L.beyond_quantum(series[:, L.CHANNELS.index("x")], x_read[0], x_read[1])
+    res["x"] = x_dwelt[ok]
     st = {k: v[ok] for k, v in states.items()}
     taus = {c: L.noise_correlation_time(e) for c, e in res.items()}
     pats = L.patterns(res, st, sigma, taus)

@@ -447,6 +447,10 @@ def build_problem(
     fixed = {n: jnp.asarray(values.get(n, specs[n].nominal), dtype) for n in specs}
     coords = tuple((specs[n].transform, specs[n].scale, specs[n].lower, specs[n].upper) for n in free)
     nuis = models[0].nuisance_scales() if options.nuisances else {}
+    own_prior = models[0].priors()
+    prior = (np.zeros(len(free)) if prior is None else np.asarray(prior, float)) + np.array(
+        [own_prior.get(n, 0.0) for n in free]
+    )
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
     return Problem(
         models=stacked,
@@ -458,7 +462,7 @@ def build_problem(
         features={k: jnp.asarray(v, dtype) for k, v in feats.items()},
         fixed=fixed,
         mask=jnp.ones(len(free), dtype) if mask is None else jnp.asarray(mask, dtype),
-        prior=jnp.zeros(len(free), dtype) if prior is None else jnp.asarray(prior, dtype),
+        prior=jnp.asarray(prior, dtype),
         nu_fixed=jnp.zeros((win.count, len(nuis)), dtype),
         dt=jnp.asarray(dt, dtype),
         free=tuple(free),
@@ -471,7 +475,14 @@ def build_problem(
 
 
 def initial_point(problem: Problem, values: dict[str, float]):
-    z = jnp.array([_to_coord(float(values[n]), c) for n, c in zip(problem.free, problem.coords, strict=True)])
+    """`(z, nu)` at `values` (a free name missing there: the problem's fixed
+    value, its nominal unless given), the window corrections zero."""
+    z = jnp.array(
+        [
+            _to_coord(float(values[n] if n in values else problem.fixed[n]), c)
+            for n, c in zip(problem.free, problem.coords, strict=True)
+        ]
+    )
     nu = jnp.zeros((problem.u.shape[0], len(problem.nuis_idx)), z.dtype)
     return z, nu
 

@@ -3,11 +3,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 
-import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import tsa_jax as T
@@ -17,7 +18,7 @@ from tsa_jax.paramsfile import to_document
 
 from ._fit import DEFAULT_OPTIONS, FitOptions, FitResult, fit, values_of
 from ._ktau import fit_k_tau
-from ._tsa import TSAFitModel
+from ._tsa import TSAFitModel, rest_offset_names
 from ._uncertainty import uncertainty
 from ._unhidden import unhidden
 
@@ -38,9 +39,11 @@ def models_for(logs: list[Log], effects=()) -> tuple[list[TSAFitModel], list]:
     """One model per log. Only the named effects' terms are compiled in (a smaller
     graph compiles faster); with them at zero the model is the baseline exactly."""
     models, datas = [], []
-    for log in logs:
+    for k, log in enumerate(logs):
         m, d = TSAFitModel.from_log(log)
-        m = eqx.tree_at(lambda mm: mm.plant, m, T.TSAPlant(m.plant.rig, terms=frozenset(effects)))
+        m = dataclasses.replace(
+            m, plant=T.TSAPlant(m.plant.rig, terms=frozenset(effects)), slot=jnp.asarray(k), logs=len(logs)
+        )
         models.append(m)
         datas.append(d)
     return models, datas
@@ -57,13 +60,15 @@ def fit_logs(
     with_uncertainty: bool = True,
 ) -> FitResult:
     """Fit `free` (plus the internal parameters of `effects`) to one or more logs,
-    shared across logs; `p0` is derived per log. The fit is checked against
+    shared across logs; `p0` is derived per log, with its rest offset
+    (`x_zero`, `x_zero_k`: always fitted, reported in `per_log`). The fit is checked against
     an optimum the windows' state corrections hide (`unhidden`; what was done
     in `.second_path`). Adds `.uncertainty` and `.k_tau` (from the first log)
     to the result."""
     models, datas = models_for(logs, effects)
     values = start_values(logs, start)
     free = tuple(free) + tuple(n for e in effects for n in EFFECTS[e].internal if n not in free)
+    free += tuple(n for n in rest_offset_names(len(logs)) if n not in free)
     held = {k: v for k, v in models[0].unresolved(values, min(d.dt for d in datas)).items() if k in free}
     free = tuple(n for n in free if n not in held)
     result = fit(models, datas, free, values, options, spans, label)
@@ -75,6 +80,9 @@ def fit_logs(
         result.p0_stderr = _p0_stderr(result)
         for name, reason in held.items():
             result.uncertainty.mark_unresolved(name, reason)
+    for pl, name in zip(result.per_log, rest_offset_names(len(logs)), strict=False):
+        pl["x_zero"] = result.values[name]
+        pl["x_zero_stderr"] = result.uncertainty.stderr.get(name) if with_uncertainty else None
     data0 = datas[0] if spans is None else datas[0].span(*spans[0])
     try:
         result.k_tau = fit_k_tau(data0, result.values, result.values["p0"])

@@ -143,6 +143,30 @@ def noise_correlation_time(e: np.ndarray, block: int = 200, max_lag: int = 50) -
     return float(np.median([correlation_time(p, max_lag) for p in parts]))
 
 
+DWELL = 20  # samples: a run of equal readings this long is a dwell (0.2 s at 100 Hz)
+
+
+def beyond_quantum(e: np.ndarray, reading: np.ndarray, quantum: float, min_len: int = DWELL) -> np.ndarray:
+    """The residual `e` of a quantised channel with, over each dwell (a run of
+    at least `min_len` equal `reading`s), only what exceeds half a quantum
+    kept: sign(e) max(|e| - q/2, 0). There the quantisation error is one fixed
+    draw within +-q/2, not noise that averages away; a model that is right
+    leaves it whole. (The rest dwell of an effect-free log whose linear
+    encoder's grid lay 0.42 quanta off the rest read as a load position 2.1 um
+    high where the voltage is small, z 5.2.) Elsewhere `e` is unchanged."""
+    e = np.asarray(e, float)
+    if quantum <= 0 or e.size == 0:
+        return e
+    r = np.asarray(reading)
+    change = np.flatnonzero(np.diff(r) != 0) + 1
+    starts = np.concatenate([[0], change])
+    lengths = np.diff(np.concatenate([starts, [r.size]]))
+    dwell = np.repeat(lengths >= min_len, lengths)
+    out = e.copy()
+    out[dwell] = np.sign(e[dwell]) * np.maximum(np.abs(e[dwell]) - quantum / 2, 0.0)
+    return out
+
+
 def patterns(residuals: dict, states: dict, sigma: dict, noise_tau: dict | None = None) -> list[Pattern]:
     """Every (channel, region) pattern, strongest first (by |z|)."""
     found = []

@@ -53,6 +53,11 @@ class FitModel(eqx.Module):
         data resolve, with the reason; they are held, not fitted. Default: none."""
         return {}
 
+    def priors(self) -> dict[str, float]:
+        """Ridge weights w of a Gaussian prior on parameters (residual w z in
+        the fitted coordinate z, added wherever the name is free). Default: none."""
+        return {}
+
     def hold_first(self) -> tuple[str, ...]:
         """Parameters held at their start for a few steps before the rest of the
         fit frees them (when they can trap a fit from a poor start). Default: none."""

@@ -2,13 +2,15 @@
 measured force, equation-error starting values.
 
 Two pitfalls of DESIGN.md section 6 shape this module: `p0` is not fitted but
-derived from the rest state at the start of the log, `p0 = x_rest + p(theta_rest,
-f_rest)`, a differentiable function of `r, k_s, kappa, rho`; and each window's
+derived from the rest state at the start of the log, `p0 = x_rest + x_zero +
+p(theta_rest, f_rest)`, a differentiable function of `r, k_s, kappa, rho`; and each window's
 load position comes from inverting `F_z(theta, x) = f_measured`, not from the
 coarse linear encoder, so the window starts with the tension it was measured at.
 """
 
 from __future__ import annotations
+
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -23,6 +25,8 @@ from ._data import LogData
 from ._filters import savgol
 from ._idim import equation_error_estimates
 from ._model import FitModel
+
+REST_OFFSET = "x_zero"
 
 OUTPUT_COLUMNS = ("theta_rad", "i_A", "x_m", "f_N")
 STRING_OMEGA_H = 1.2  # largest omega_s h a fit may reach (see `penalties`)
@@ -68,6 +72,12 @@ def rest_state(theta: np.ndarray, x: np.ndarray, f: np.ndarray, dt: float, min_s
     return np.array([np.mean(theta[sl]), np.mean(f[sl]), np.mean(x[sl])]), (k, k + n)
 
 
+def rest_offset_names(logs: int) -> tuple[str, ...]:
+    """The rest offsets' parameter names: `x_zero` for the first log, `x_zero_k`
+    for the k-th (from 1)."""
+    return tuple(REST_OFFSET if k == 0 else f"{REST_OFFSET}_{k}" for k in range(logs))
+
+
 def log_data(log: Log) -> LogData:
     """A `tsa-log/1` log as `LogData` in the plant's output order; quantisation from
     the sidecar's `sensors` where given (the encoder's from its CPR and gear)."""
@@ -89,15 +99,40 @@ class TSAFitModel(FitModel):
     plant: T.TSAPlant
     rest: Array  # theta [rad], f [N], x [m] at rest
     extra_specs: tuple = eqx.field(static=True, default=())
+    # The rest offset: the load's true position at rest less its reading there.
+    # The linear encoder holds still at rest, so its reading there is off by a
+    # fixed amount of up to half a quantum (0.02 mm), and p0 with it. On a rig
+    # of 7e4 N/m that is 1.4 N of tension, and fitting round it moved k_s by
+    # -75 % to +316 % (rig 8001, the encoder's grid shifted by 1/6-5/6 of a
+    # quantum). Fitted per log (`slot` of `logs`) under a prior of the
+    # quantisation's spread, q / sqrt 12: sub-quantum, so p0 cannot wander.
+    x_quantum: Array = 0.0  # the linear encoder's quantum [m] (0: unknown)
+    slot: Array = 0  # this log's index among the logs fitted together
+    logs: int = eqx.field(static=True, default=1)
 
     @classmethod
     def from_log(cls, log: Log, dtype=jnp.float64) -> tuple[TSAFitModel, LogData]:
         data = log_data(log)
         rest, _ = rest_state(log.theta, log.x, log.f, log.dt)
-        return cls(plant=T.TSAPlant(log.meta.rig.rig(dtype)), rest=jnp.asarray(rest, dtype)), data
+        plant = T.TSAPlant(log.meta.rig.rig(dtype))
+        q = jnp.asarray(data.quanta[OUTPUT_COLUMNS.index("x_m")], dtype)
+        return cls(plant=plant, rest=jnp.asarray(rest, dtype), x_quantum=q, slot=jnp.asarray(0)), data
 
     def specs(self):
-        return T.PARAM_SPECS + tuple(self.extra_specs)
+        return T.PARAM_SPECS + tuple(self.extra_specs) + self._offset_specs()
+
+    def _offset_specs(self):
+        # 1 um where the quantum is not known: the rest mean's noise
+        q = float(self.x_quantum)
+        sd = q / math.sqrt(12.0) if q > 0 else 1e-6
+        bound = max(q, 1e-5)
+        doc = "rest offset: the load's true position at rest less the linear encoder's reading there"
+        return tuple(
+            T.ParamSpec(n, "m", 0.0, -bound, bound, "linear", sd, None, doc) for n in rest_offset_names(self.logs)
+        )
+
+    def priors(self):
+        return dict.fromkeys(rest_offset_names(self.logs), 1.0)
 
     def params(self, values) -> T.Params:
         dtype = self.rest.dtype
@@ -106,7 +141,8 @@ class TSAFitModel(FitModel):
             full["extra"] = jnp.stack([jnp.asarray(values.get(s.name, s.nominal), dtype) for s in self.extra_specs])
         p = T.Params(**full)
         theta, f, x = self.rest[0], self.rest[1], self.rest[2]
-        return p.replace(p0=x + self.plant.equilibrium_length(theta, f, p))
+        offsets = jnp.stack([jnp.asarray(values.get(n, 0.0), dtype) for n in rest_offset_names(self.logs)])
+        return p.replace(p0=x + offsets[self.slot] + self.plant.equilibrium_length(theta, f, p))
 
     def start_features(self, data: LogData, starts: np.ndarray) -> dict[str, np.ndarray]:
         dt = data.dt

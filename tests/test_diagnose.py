@@ -271,6 +271,18 @@ def test_control_accepts_nothing():
     assert not any("hardly moves" in w for w in report["warnings"])  # the multisine moves the load
 
 
+def test_a_control_whose_rest_reads_off_the_grid_reports_no_mismatch():
+    """The linear encoder's grid 0.45 quanta off the rest: the rest reads 18 um
+    off, and p0 with it. Before the rest offset was fitted, this log's summary
+    said the load position ran 0.014 mm higher than predicted (z 30, and the
+    force z 5.8); with it, and the rest dwell's reading error (one fixed draw
+    within half a quantum) not read as a pattern, nothing is reported."""
+    report, _ = _diagnose("control_x_phase", seed=12, x_phase=0.45)
+    assert report["final"]["effects"] == [] and "correction" not in report["final"]
+    assert report["mismatch"] == [], report["mismatch"]
+    assert "Where it differs" not in report["summary"]
+
+
 @pytest.mark.parametrize("name", ["control", "sensor_delay"])
 def test_the_baseline_keeps_the_other_starts_optimum_only_past_the_tie(name):
     """Both starts descended (`statistics.baseline_start`): the one that

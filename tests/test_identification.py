@@ -101,11 +101,12 @@ def test_a_fit_whose_window_corrections_hide_a_held_load_is_made_again():
 
 
 def test_several_logs_share_parameters(tmp_path):
-    """Two rigs' logs (other load, other twist range) fitted jointly: shared
-    physics, each log its own p0."""
-    a, ta = generate(SynthConfig(rig=RIG, values=TRUTH, duration_s=30.0, seed=7))
+    """Two rigs' logs (other load, other twist range, the linear encoder's grid
+    shifted each its own way against the rest) fitted jointly: shared physics,
+    each log its own p0 and rest offset."""
+    a, ta = generate(SynthConfig(rig=RIG, values=TRUTH, duration_s=30.0, seed=7, x_phase=0.3))
     rig_b = RigConfig(spring_k_n_per_m=4000.0, spring_free_x_m=-0.005, load_mass_kg=1.0)
-    b, tb = generate(SynthConfig(rig=rig_b, values=TRUTH, duration_s=30.0, seed=8, pretwist_rev=8.0))
+    b, tb = generate(SynthConfig(rig=rig_b, values=TRUTH, duration_s=30.0, seed=8, pretwist_rev=8.0, x_phase=-0.25))
     result = I.fit_logs([a, b], start=_start(ta["truth"]["values"], 1), options=I.FitOptions(progress=False))
     truth = ta["truth"]["values"]
     for k in TIGHT:
@@ -114,6 +115,27 @@ def test_several_logs_share_parameters(tmp_path):
     assert p0s[0] == pytest.approx(truth["p0"], abs=3e-5)
     assert p0s[1] == pytest.approx(tb["truth"]["values"]["p0"], abs=3e-5)
     assert abs(p0s[0] - p0s[1]) > 5e-4  # distinct rigs, distinct p0
+    assert result.free[-2:] == ("x_zero", "x_zero_1")
+    # each rest reads -phase q (the load rests at x = 0): the offset is +phase q
+    for pl, phase in zip(result.per_log, (0.3, -0.25), strict=True):
+        assert abs(pl["x_zero"] - phase * 4e-5) < max(3 * pl["x_zero_stderr"], 2e-6), (pl, phase)
+
+
+def test_the_rest_reading_s_quantisation_is_fitted_not_read_as_stiffness():
+    """The linear encoder's grid 0.4 quanta off the rest: the rest reads 16 um
+    off, and p0 with it. Without the fitted rest offset, k_s took the blame
+    (-32 % here, 9 standard errors, and p0 0.12 mm off); with it, k_s is
+    within its error and the offset within its own of the 16 um."""
+    log, truth = generate(SynthConfig(rig=RIG, values=TRUTH, duration_s=30.0, seed=101, x_phase=0.4))
+    tv = truth["truth"]["values"]
+    result = I.fit_logs([log], start=_start(tv), options=I.FitOptions(progress=False))
+    unc, off = result.uncertainty, result.per_log[0]
+    assert abs(off["x_zero"] - 0.4 * 4e-5) < 3 * off["x_zero_stderr"] and off["x_zero_stderr"] < 4e-6
+    for k in ("r", "k_s"):
+        err = result.values[k] - tv[k]
+        assert abs(err / tv[k]) < 0.05 and abs(err) < 3 * unc.stderr[k], (k, result.values[k], tv[k], unc.stderr[k])
+    assert result.values["p0"] == pytest.approx(tv["p0"], abs=1e-5)
+    assert I.params_document(result)["fit"]["per_log"][0]["x_zero"] == off["x_zero"]
 
 
 def test_l_a_is_identified_from_a_fast_current_step_log():

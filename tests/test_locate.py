@@ -4,7 +4,7 @@ with known properties; NumPy only."""
 import numpy as np
 import pytest
 
-from identification._locate import correlation_time, noise_correlation_time, patterns
+from identification._locate import beyond_quantum, correlation_time, noise_correlation_time, patterns
 from identification._thresholds import STRUCTURE_Z
 
 
@@ -72,3 +72,16 @@ def test_a_mismatch_in_one_stretch_is_not_taken_for_correlated_noise():
 def test_a_short_series_is_one_block():
     e = _ar1(np.random.default_rng(2), 300, 0.5, 1.0)
     assert noise_correlation_time(e) == correlation_time(e)
+
+
+def test_over_a_dwell_only_the_residual_beyond_half_a_quantum_counts():
+    """Readings on a 1-unit grid: a 30-sample dwell (one fixed quantisation
+    error), a 5-sample run (short: unchanged), then moving readings."""
+    q = 1.0
+    reading = np.concatenate([np.zeros(30), np.full(5, 1.0), np.arange(2.0, 12.0)])
+    e = np.concatenate([np.full(10, 0.4), np.full(10, -0.7), np.full(10, 1.3), np.full(5, 0.45), np.full(10, 0.3)])
+    out = beyond_quantum(e, reading, q)
+    want = np.concatenate([np.zeros(10), np.full(10, -0.2), np.full(10, 0.8), np.full(5, 0.45), np.full(10, 0.3)])
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(beyond_quantum(e, reading, 0.0), e)  # quantum unknown: as it was
+    np.testing.assert_array_equal(beyond_quantum(e, reading, q, min_len=31), e)  # no run that long

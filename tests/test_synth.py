@@ -1,5 +1,6 @@
 """The synthetic rig and its command line."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -7,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from tsa_jax import logs
+from tsa_jax import RigConfig, logs
 from tsa_jax._cli import run
 from tsa_jax.paramsfile import read_params
 from tsa_jax.synth import SensorModel, SynthConfig, generate
@@ -65,6 +66,7 @@ def test_cli_writes_log_sidecar_and_truth_that_round_trip(tmp_path):
         (["--param", "zz=1"], "not a baseline"),
         (["--rig", "colour=3"], "unknown rig key"),
         (["--duration", "-1"], "must be positive"),
+        (["--x-phase", "0.7"], "--x-phase must lie in [-0.5, 0.5]"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
@@ -88,6 +90,27 @@ def test_sensor_quantisation_as_on_the_seed_rig(short):
     np.testing.assert_allclose(log.x / 4e-5, np.round(log.x / 4e-5), atol=1e-6)
     np.testing.assert_allclose(log.f / 0.1, np.round(log.f / 0.1), atol=1e-6)
     assert SensorModel.seed_rig(log.meta.rig).theta.quantum == pytest.approx(q)
+
+
+def test_x_grid_phase_offsets_the_rest_reading_by_a_fraction_of_a_quantum():
+    """A real linear encoder's grid lies anywhere against the true rest position:
+    with phase c, readings sit on the grid shifted by -c q, so the rest (x = 0)
+    reads -c q, and every reading stays within half a quantum of the truth."""
+    q, c = 4e-5, 0.3
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1e-3, 1e-3, 1000)
+    read = SensorModel.seed_rig(RigConfig(), x_phase=c).x.measure(x, rng)
+    np.testing.assert_allclose((read + c * q) / q, np.round((read + c * q) / q), atol=1e-9)
+    assert np.abs(read - x).max() <= q / 2 + 1e-12
+    ref = (np.round(x / q + c) - c) * q  # the grid's definition, written out
+    np.testing.assert_allclose(read, ref, rtol=0, atol=1e-15)
+    cfg = SynthConfig(duration_s=2.0, seed=5)
+    log, _ = generate(dataclasses.replace(cfg, x_phase=c))
+    log0, _ = generate(cfg)
+    rest = log.t < 0.9
+    np.testing.assert_allclose(log.x[rest], -c * q, atol=1e-12)
+    np.testing.assert_array_equal(log0.x[rest], 0.0)
+    np.testing.assert_array_equal(log.theta, log0.theta)  # the trajectory is the same
 
 
 def test_starts_at_rest_then_excites_inside_safe_range(short):

@@ -13,15 +13,19 @@ from ._rigconfig import RigConfig
 @dataclasses.dataclass(frozen=True)
 class Channel:
     """Additive Gaussian noise of `noise_std`, then rounding to `quantum` (both in
-    the channel's SI unit; 0 disables either)."""
+    the channel's SI unit; 0 disables either) on a grid shifted by `phase`
+    quanta: reading = q round(v / q + phase) - phase q. A real encoder's grid
+    lies anywhere against the true rest position (its reading there is off by
+    up to half a quantum); phase 0 puts a grid point on it."""
 
     quantum: float
     noise_std: float = 0.0
+    phase: float = 0.0
 
     def measure(self, values: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         out = values + self.noise_std * rng.standard_normal(values.shape) if self.noise_std else values
         if self.quantum:
-            out = np.round(out / self.quantum) * self.quantum
+            out = (np.round(out / self.quantum + self.phase) - self.phase) * self.quantum
         return out
 
 
@@ -37,8 +41,10 @@ class SensorModel:
     f: Channel = Channel(quantum=0.1, noise_std=0.03)
 
     @classmethod
-    def seed_rig(cls, rig: RigConfig, noise_scale: float = 1.0) -> SensorModel:
+    def seed_rig(cls, rig: RigConfig, noise_scale: float = 1.0, x_phase: float = 0.0) -> SensorModel:
+        """`x_phase`: the linear encoder's grid against the true load position, in quanta."""
         base = cls(theta=Channel(quantum=rig.encoder_rad_per_count))
+        base = dataclasses.replace(base, x=dataclasses.replace(base.x, phase=x_phase))
         return base.scaled(noise_scale)
 
     def scaled(self, k: float) -> SensorModel:

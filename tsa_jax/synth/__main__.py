@@ -74,6 +74,13 @@ def parser() -> argparse.ArgumentParser:
         "(extra guide friction on lo<x<hi) or cable:x_h=M,k=N/m (a cable pulling down above x_h)",
     )
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiply every sensor noise")
+    p.add_argument(
+        "--x-phase",
+        type=float,
+        default=0.0,
+        help="the linear encoder's grid against the true rest position, in quanta, in [-0.5, 0.5] (0: a grid "
+        "point on it; a real rig's rest reading is off by up to half a quantum)",
+    )
     p.add_argument("--notes", default="", help="free text for the sidecar")
     return p
 
@@ -110,10 +117,13 @@ def main(argv=None) -> int:
             step_v=args.step_v,
             step_s=args.step_s,
             noise_scale=args.noise_scale,
+            x_phase=args.x_phase,
             notes=args.notes,
         )
         if args.duration <= 0 or args.rate <= 0 or args.substeps < 1 or args.rest < 0:
             raise ValueError("--duration, --rate and --substeps must be positive, --rest not negative")
+        if not -0.5 <= args.x_phase <= 0.5:
+            raise ValueError(f"--x-phase must lie in [-0.5, 0.5] quanta, got {args.x_phase}")
         log, truth = generate(cfg)
     except (ValueError, KeyError, RuntimeError, FloatingPointError) as e:
         print(f"synth: {e.args[0] if e.args else e}", file=sys.stderr)

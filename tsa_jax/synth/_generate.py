@@ -53,6 +53,9 @@ class SynthConfig:
     step_v: float = 3.0
     step_s: float = 0.05
     noise_scale: float = 1.0
+    # the linear encoder's grid against the true rest position, in quanta
+    # (a real rig's rest reading is off by up to half a quantum; 0: none)
+    x_phase: float = 0.0
     notes: str = ""
     hidden: object = None  # an off-catalogue mechanism (tsa_jax.synth._hidden), TSAPlant(extra=...)
     hidden_weights: tuple = ()
@@ -186,7 +189,7 @@ def generate(cfg: SynthConfig) -> tuple[Log, dict]:
     theta_true = ys[:, 0]
     if closed and (theta_true.max() > hi * 1.05 or theta_true.min() < 0):
         raise RuntimeError(f"twist left the safe range: [{theta_true.min():.1f}, {theta_true.max():.1f}] rad")
-    sensors = SensorModel.seed_rig(cfg.rig, cfg.noise_scale)
+    sensors = SensorModel.seed_rig(cfg.rig, cfg.noise_scale, cfg.x_phase)
     meas = sensors.measure(outputs, rng if cfg.noise_seed is None else np.random.default_rng([cfg.noise_seed, 1]))
     effects = [e for e, spec in EFFECTS.items() if any(truth_values[k] != 0.0 for k in spec.internal)]
     meta = LogMeta(
