@@ -38,15 +38,15 @@ def start_values(logs: list[Log], start: dict | None = None) -> dict[str, float]
 def models_for(logs: list[Log], effects=()) -> tuple[list[TSAFitModel], list]:
     """One model per log. Only the named effects' terms are compiled in (a smaller
     graph compiles faster); with them at zero the model is the baseline exactly."""
-    models, datas = [], []
-    for k, log in enumerate(logs):
-        m, d = TSAFitModel.from_log(log)
-        m = dataclasses.replace(
-            m, plant=T.TSAPlant(m.plant.rig, terms=frozenset(effects)), slot=jnp.asarray(k), logs=len(logs)
+    built = [TSAFitModel.from_log(log) for log in logs]
+    quanta = tuple(q for m, _ in built for q in m.x_quanta)  # every log's, in each model
+    models = [
+        dataclasses.replace(
+            m, plant=T.TSAPlant(m.plant.rig, terms=frozenset(effects)), slot=jnp.asarray(k), x_quanta=quanta
         )
-        models.append(m)
-        datas.append(d)
-    return models, datas
+        for k, (m, _) in enumerate(built)
+    ]
+    return models, [d for _, d in built]
 
 
 def fit_logs(

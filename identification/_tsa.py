@@ -104,35 +104,34 @@ class TSAFitModel(FitModel):
     # fixed amount of up to half a quantum (0.02 mm), and p0 with it. On a rig
     # of 7e4 N/m that is 1.4 N of tension, and fitting round it moved k_s by
     # -75 % to +316 % (rig 8001, the encoder's grid shifted by 1/6-5/6 of a
-    # quantum). Fitted per log (`slot` of `logs`) under a prior of the
+    # quantum). Fitted per log (`slot` of those fitted together) under a prior of the
     # quantisation's spread, q / sqrt 12: sub-quantum, so p0 cannot wander.
-    x_quantum: Array = 0.0  # the linear encoder's quantum [m] (0: unknown)
     slot: Array = 0  # this log's index among the logs fitted together
-    logs: int = eqx.field(static=True, default=1)
+    # the linear encoder's quantum [m] of each of those logs (0: unknown)
+    x_quanta: tuple[float, ...] = eqx.field(static=True, default=(0.0,))
 
     @classmethod
     def from_log(cls, log: Log, dtype=jnp.float64) -> tuple[TSAFitModel, LogData]:
         data = log_data(log)
         rest, _ = rest_state(log.theta, log.x, log.f, log.dt)
         plant = T.TSAPlant(log.meta.rig.rig(dtype))
-        q = jnp.asarray(data.quanta[OUTPUT_COLUMNS.index("x_m")], dtype)
-        return cls(plant=plant, rest=jnp.asarray(rest, dtype), x_quantum=q, slot=jnp.asarray(0)), data
+        q = (float(data.quanta[OUTPUT_COLUMNS.index("x_m")]),)
+        return cls(plant=plant, rest=jnp.asarray(rest, dtype), slot=jnp.asarray(0), x_quanta=q), data
 
     def specs(self):
         return T.PARAM_SPECS + tuple(self.extra_specs) + self._offset_specs()
 
     def _offset_specs(self):
-        # 1 um where the quantum is not known: the rest mean's noise
-        q = float(self.x_quantum)
-        sd = q / math.sqrt(12.0) if q > 0 else 1e-6
-        bound = max(q, 1e-5)
         doc = "rest offset: the load's true position at rest less the linear encoder's reading there"
-        return tuple(
-            T.ParamSpec(n, "m", 0.0, -bound, bound, "linear", sd, None, doc) for n in rest_offset_names(self.logs)
-        )
+        out = []
+        for name, q in zip(rest_offset_names(len(self.x_quanta)), self.x_quanta, strict=True):
+            # 1 um where the quantum is not known: the rest mean's noise
+            sd = q / math.sqrt(12.0) if q > 0 else 1e-6
+            out.append(T.ParamSpec(name, "m", 0.0, -max(q, 1e-5), max(q, 1e-5), "linear", sd, None, doc))
+        return tuple(out)
 
     def priors(self):
-        return dict.fromkeys(rest_offset_names(self.logs), 1.0)
+        return dict.fromkeys(rest_offset_names(len(self.x_quanta)), 1.0)
 
     def params(self, values) -> T.Params:
         dtype = self.rest.dtype
@@ -141,7 +140,8 @@ class TSAFitModel(FitModel):
             full["extra"] = jnp.stack([jnp.asarray(values.get(s.name, s.nominal), dtype) for s in self.extra_specs])
         p = T.Params(**full)
         theta, f, x = self.rest[0], self.rest[1], self.rest[2]
-        offsets = jnp.stack([jnp.asarray(values.get(n, 0.0), dtype) for n in rest_offset_names(self.logs)])
+        names = rest_offset_names(len(self.x_quanta))
+        offsets = jnp.stack([jnp.asarray(values.get(n, 0.0), dtype) for n in names])
         return p.replace(p0=x + offsets[self.slot] + self.plant.equilibrium_length(theta, f, p))
 
     def start_features(self, data: LogData, starts: np.ndarray) -> dict[str, np.ndarray]:
