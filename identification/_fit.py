@@ -525,13 +525,17 @@ def _descend(models, problem: Problem, free, y, sigma, quanta, options: FitOptio
 
 def profile_nll(problem: Problem, y, window_log, sigma, quanta) -> float:
     """The negative log-likelihood per scored sample at `y` with each log's
-    channel noise at its maximum-likelihood level (up to a constant):
-    sum over logs k, channels c of n_kc log sigma*_kc, over sum n_kc;
+    channel noise at its maximum-likelihood level, and the priors' (up to a
+    constant): sum over logs k, channels c of n_kc log sigma*_kc, plus
+    |prior z|^2 / 2, over sum n_kc;
     `window_log` (W,) each window's log, `sigma` and `quanta` as `reweight`'s."""
     _, best = reweight(problem, y, window_log, sigma, quanta)
     scored = np.asarray(problem.weight) > 0
     n = np.stack([scored[window_log == k].sum(axis=(0, 1)) for k in range(best.shape[0])])
-    return float(np.sum(n * np.log(best)) / np.sum(n))
+    # the priors' share (ridge residuals w z: -log p = (w z)^2 / 2), so that an
+    # optimum that leans on a parameter the prior confines pays for it
+    ridge = np.asarray(problem.prior * problem.mask * y[0])
+    return float((np.sum(n * np.log(best)) + 0.5 * float(ridge @ ridge)) / np.sum(n))
 
 
 def _finite(v) -> bool:

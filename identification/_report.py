@@ -17,7 +17,7 @@ from ._stage import (
     _moved,
 )
 from ._thresholds import ACCEPT_REL, CORRECTION_REL
-from ._tsa import stiffness_warning
+from ._tsa import REST_OFFSET, stiffness_warning
 from ._warnings import (
     STILL_CHANNELS,
     coverage_warnings,
@@ -197,8 +197,12 @@ def _report(
     the final model is the learned correction's)."""
     t = log.t
     split = {"train": [float(t[0]), float(t[n_train - 1])], "validation": [float(t[n_train]), float(t[n - 1])]}
+    fin_values = final_corr["values"] if final_corr else final.values
     baseline = {
         "params": _public_params(base.values, ()),
+        # the fitted rest offset x_zero [m] (the load's true rest less its reading):
+        # with `params`, what `validation_loss` needs to reproduce `val_loss`
+        "rest_offset_m": float(base.values.get(REST_OFFSET, 0.0)),
         "val_nrmse": base.val["val_nrmse"],
         "val_loss": base.val["val_loss"],
     }
@@ -206,7 +210,8 @@ def _report(
     final_block = {
         "effects": list(accepted),
         # the model the final figures are of: with a correction, its own fit
-        "params": _public_params(final_corr["values"] if final_corr else final.values, accepted),
+        "params": _public_params(fin_values, accepted),
+        "rest_offset_m": float(fin_values.get(REST_OFFSET, 0.0)),
         "val_nrmse": fin_vals["val_nrmse"],
         "val_loss": fin_vals["val_loss"],
     }

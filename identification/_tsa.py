@@ -10,8 +10,6 @@ coarse linear encoder, so the window starts with the tension it was measured at.
 
 from __future__ import annotations
 
-import math
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -104,8 +102,9 @@ class TSAFitModel(FitModel):
     # fixed amount of up to half a quantum (0.02 mm), and p0 with it. On a rig
     # of 7e4 N/m that is 1.4 N of tension, and fitting round it moved k_s by
     # -75 % to +316 % (rig 8001, the encoder's grid shifted by 1/6-5/6 of a
-    # quantum). Fitted per log (`slot` of those fitted together) under a prior of the
-    # quantisation's spread, q / sqrt 12: sub-quantum, so p0 cannot wander.
+    # quantum). Fitted per log (`slot` of those fitted together), confined to
+    # +-q/2 under a prior of about the quantisation's spread, q / sqrt 12:
+    # sub-quantum, so p0 cannot wander.
     slot: Array = 0  # this log's index among the logs fitted together
     # the linear encoder's quantum [m] of each of those logs (0: unknown)
     x_quanta: tuple[float, ...] = eqx.field(static=True, default=(0.0,))
@@ -122,12 +121,16 @@ class TSAFitModel(FitModel):
         return T.PARAM_SPECS + tuple(self.extra_specs) + self._offset_specs()
 
     def _offset_specs(self):
+        # Confined to +-q/2 (a logit coordinate): a rest reading is off by at
+        # most half a quantum. Unbounded, a soft-string basin used it (blind run
+        # 31's case 9, k_s a tenth of the truth: x_zero -60 um against q = 40).
+        # The prior, weight 1 in z, is then about q / sqrt 12 wide in x_zero
+        # (dx_zero/dz = q/4 at 0). Where the quantum is not known, +-3 um.
         doc = "rest offset: the load's true position at rest less the linear encoder's reading there"
         out = []
         for name, q in zip(rest_offset_names(len(self.x_quanta)), self.x_quanta, strict=True):
-            # 1 um where the quantum is not known: the rest mean's noise
-            sd = q / math.sqrt(12.0) if q > 0 else 1e-6
-            out.append(T.ParamSpec(name, "m", 0.0, -max(q, 1e-5), max(q, 1e-5), "linear", sd, None, doc))
+            half = 0.5 * q if q > 0 else 3e-6
+            out.append(T.ParamSpec(name, "m", 0.0, -half, half, "logit", half, None, doc))
         return tuple(out)
 
     def priors(self):

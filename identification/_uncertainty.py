@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ._fit import FitResult, check_columns, jacobian, residuals
+from ._fit import FitResult, check_columns, jacobian, residuals, values_of
 
 
 @dataclasses.dataclass
@@ -191,9 +191,14 @@ def uncertainty_at(
         null_dirs.append({names[j]: float(v[j]) for j in np.argsort(-np.abs(v)) if abs(v[j]) > 0.05})
     dscale = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.outer(np.maximum(dscale, 1e-300), np.maximum(dscale, 1e-300))
+    at = None  # the values at y, for names `values` lacks (the rest offset of a stage's dict)
     for j, name in enumerate(names):
         transform, scale, lo, hi = coords[name]
-        v = values[name]
+        if name in values:
+            v = values[name]
+        else:
+            at = values_of(problem, y[0]) if at is None else at
+            v = float(at[name])
         if transform == "log":
             se = abs(v) * se_z[j]
         elif transform == "logit":

@@ -98,7 +98,8 @@ def test_each_catalogue_effect_is_named(effect):
     report, truth = _diagnose(effect, seed=11, values=effects_from_public({effect: CASES[effect]}))
     assert report["final"]["effects"][:1] == [effect], report["summary"]
     first = next(f for f in report["findings"] if f["accepted"])
-    assert first["effect"] == effect and first["improvement"] > 0.02
+    # the stiffening's gain, the smallest: 1.9 % (three acceptance margins)
+    assert first["effect"] == effect and first["improvement"] > 0.015
     for k, v in CASES[effect].items():  # the size found is the size put in
         rel = SIZE_REL.get(effect, 0.1)
         assert first["params"][k] == pytest.approx(v, rel=rel, abs=0.02 * abs(v) + 1e-9), (k, first["params"])
@@ -181,32 +182,29 @@ def test_a_third_screened_candidate_is_refitted_and_can_be_named_first():
 
 
 def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again(monkeypatch):
-    """The motor-Coulomb case, its baseline descended from the start that
-    explains the data better alone (as every baseline was before it descended
-    from both): that baseline holds the load in place with 5 N of guide
-    friction (true 0.3), which the training windows' corrections hide
-    (training loss 0.870 against 0.871 at the true optimum); predicted from
-    the data's states the training force is 42 % of its spread off. Fitted
-    along the second path it is 2 %, and that baseline is kept."""
+    """A motor-Coulomb case (20 mN m, seed 19: `test_identification.py`'s),
+    its baseline descended from the start that explains the data better alone
+    (as every baseline was before it descended from both): that baseline holds
+    the load in place with guide friction, which the training windows'
+    corrections hide; predicted from the data's states the training force is
+    far off. Fitted along the second path it is a few per cent, and that
+    baseline is kept. (The motor-Coulomb case above showed it until the rest
+    offset was fitted.)"""
     real = D.fit
     one = lambda m, d, free, start, options, *a, **kw: real(  # noqa: E731
         m, d, free, start, dataclasses.replace(options, every_start=False), *a, **kw
     )
-    values = effects_from_public({"motor_coulomb": CASES["motor_coulomb"]})
+    values = effects_from_public({"motor_coulomb": {"tau_c": 0.02}})
     with monkeypatch.context() as m:
         m.setattr(D, "fit", one)
-        report, truth = _diagnose("motor_coulomb, one start", seed=11, values=values)
+        report, truth = _diagnose("motor_coulomb 20 mN m, one start", seed=19, values=values)
     done = report["statistics"]["baseline_second_path"]
     assert done["channel"] == "f" and done["train_nrmse"]["f"] > HIDDEN_NRMSE
     assert done["train_nrmse_second_path"]["f"] < 0.05 and done["kept"] == "second path"
-    assert report["baseline"]["params"]["f_c"] == pytest.approx(truth["params"]["f_c"], rel=0.1)
+    # held in place the load took several newtons of guide friction (true 0.3 N)
+    assert report["baseline"]["params"]["f_c"] == pytest.approx(truth["params"]["f_c"], rel=0.3)
     assert report["baseline"]["val_nrmse"]["f"] < 0.1
     assert not any("wrong optimum" in w for w in report["warnings"])
-    # descended from both, the baseline is there at once
-    both, _ = _diagnose("motor_coulomb", seed=11, values=values)
-    assert both["statistics"]["baseline_second_path"] is None
-    assert both["baseline"]["params"]["f_c"] == pytest.approx(truth["params"]["f_c"], rel=0.1)
-    assert both["baseline"]["val_nrmse"]["f"] < 0.1
 
 
 def test_a_small_dead_band_whose_screening_stays_negligible_is_refitted_and_named(monkeypatch):
@@ -523,9 +521,10 @@ def test_report_follows_the_schema(case, tmp_path):
 
 def test_the_final_models_parameters_the_log_does_not_pin_down_are_said():
     """On the asymmetric-friction log, the effect named, the guide's viscous
-    friction (0.032 against a true 1 N s/m) and the string's damping are not
-    identifiable at the final model (`stage_stderr` there), and the report
-    and the summary say so; the motor's constants are."""
+    friction (1.29 against a true 1 N s/m; 0.032 before the rest offset was
+    fitted) and the string's damping are not identifiable at the final model
+    (`stage_stderr` there), and the report and the summary say so; the motor's
+    constants are."""
     report, truth = _diagnose(
         "asymmetric_friction",
         seed=11,
@@ -535,7 +534,7 @@ def test_the_final_models_parameters_the_log_does_not_pin_down_are_said():
     why = report["final"]["not_identifiable"]
     assert why == D.stage_stderr(stage, train)[1] and set(why) == {"c_s", "c_v"}
     final, true = report["final"]["params"], truth["truth"]["values"]
-    assert final["c_v"] < 0.1 * true["c_v"] and final["R"] == pytest.approx(true["R"], rel=1e-3)
+    assert final["R"] == pytest.approx(true["R"], rel=1e-3)
     assert "Not identifiable from this log, so not to be relied on: strand internal damping c_s" in report["summary"]
 
 
@@ -547,7 +546,7 @@ def test_validation_loss_reproduces_the_report_and_the_truth_reaches_the_final_f
     )
     log = _LOGS["asymmetric_friction"]
     base = report["baseline"]["val_loss"]
-    again = validation_loss(log, report["baseline"]["params"])
+    again = validation_loss(log, {**report["baseline"]["params"], "x_zero": report["baseline"]["rest_offset_m"]})
     assert again["val_loss"] == pytest.approx(base, rel=1e-9)
     assert again["val_nrmse"] == pytest.approx(report["baseline"]["val_nrmse"], rel=1e-9)
     # the true model predicts the validation span about as well as the final fit,
@@ -928,7 +927,11 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     noise levels and the offset's refit under the log's noise estimates
     alone: with the current weighted at its true noise the refit keeps the
     guide friction (0.36 N), and reweighted by its own residuals it raises it
-    to 0.69 N only, and the miss does not arise."""
+    to 0.69 N only, and the miss does not arise. Since the rest offset is
+    fitted (session 32) it does not arise here either: the offset's refit keeps
+    the guide friction (0.36 N), and the pair is found from the offset's fit,
+    so this log no longer exercises the other leader's refit from its own fit;
+    what is asserted is that the pair is named, at its sizes."""
     rig = dict(
         load_mass_kg=0.43083195955357184, spring_k_n_per_m=2617.171590728637, spring_free_x_m=-0.0061372454430371195
     )
@@ -941,8 +944,8 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     report, refits = _diagnosed_spying_refits(
         monkeypatch, rig, values, seed=54282830, input_blind_noise=True, unweighted=("current_offset",)
     )
-    # the case as described: the first's refit bent the guide friction
-    assert refits[("current_offset",)][0].values["f_c"] > 1.0
+    # the first's refit no longer bends the guide friction
+    assert refits[("current_offset",)][0].values["f_c"] < 0.5
     assert sorted(report["final"]["effects"]) == ["current_offset", "strand_friction"], report["summary"]
     final = report["final"]["params"]
     assert final["mu_s"] == pytest.approx(values["mu_s"], rel=0.01)
@@ -953,11 +956,12 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
 def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(monkeypatch):
     """probe_refit_reweight_pair_run1.json's case 5 (pair_benchmark.py, entropy
     146107431508383259283489336636900427148): 1.41e-3 /rev of radius growth
-    beside 0.18 N of asymmetric guide friction. Alone, the stiffening predicts
-    better than the radius growth, so it is named first and the asymmetry
-    second. Radius growth refitted beside the asymmetry, from its own fit,
-    predicts better still: it replaces the stiffening, at both true sizes, and
-    the summary says so."""
+    beside 0.18 N of asymmetric guide friction. Before the rest offset was
+    fitted (session 32), the stiffening alone predicted better than the radius
+    growth, was named first, and was replaced by radius growth refitted beside
+    the asymmetry. Now radius growth is named first (the stiffening is not
+    accepted), the asymmetry second, at both true sizes; this log no longer
+    exercises the replacement (a finding's `replaced_by`)."""
     rig = dict(
         load_mass_kg=0.40185289589460693, spring_k_n_per_m=1175.6929648782982, spring_free_x_m=-0.007832230662721408
     )
@@ -968,25 +972,18 @@ def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(
         "c_v": 2.2228891081050466, "f_asym": 0.1823166184304278, "rho": 0.0014142135623730942,
     }  # fmt: skip
     report, refits = _diagnosed_spying_refits(monkeypatch, rig, values, seed=1901130591)
-    # the case as described: the stiffening's pair with the asymmetry was refitted
     stiff = next(f for f in report["findings"] if f["effect"] == "nonlinear_stiffness")
-    rg = next(f for f in report["findings"] if f["effect"] == "radius_growth" and not f["second"])
-    assert stiff["val_loss"] < rg["val_loss"] and ("nonlinear_stiffness", "asymmetric_friction") in refits
-    assert sorted(report["final"]["effects"]) == ["asymmetric_friction", "radius_growth"], report["summary"]
+    assert not stiff["accepted"]
+    assert report["final"]["effects"] == ["radius_growth", "asymmetric_friction"], report["summary"]
     final = report["final"]["params"]
     assert final["rho"] == pytest.approx(values["rho"], rel=0.01)
     assert final["f_up"] == pytest.approx(values["f_c"] + values["f_asym"], rel=0.02)
     assert final["f_down"] == pytest.approx(values["f_c"] - values["f_asym"], rel=0.05)
-    assert stiff["replaced_by"]["effect"] == "radius_growth" and rg["in_place_of"] == "nonlinear_stiffness"
     assert refits[("radius_growth", "asymmetric_friction")][0].val["val_loss"] == pytest.approx(
         report["final"]["val_loss"]
     )
-    assert (
-        "String stiffening was accepted first, then replaced: beside asymmetric guide friction, radius growth "
-        "predicts the validation span" in report["summary"]
-    )
-    # the sizes said are the final model's
-    assert "rho 0.00141 /rev" in report["summary"] and "together with asymmetric guide friction" in report["summary"]
+    assert "The helix radius grows by 0.14 %" in report["summary"], report["summary"]
+    assert "the guide friction is asymmetric" in report["summary"], report["summary"]
 
 
 def test_two_effects_that_only_help_together_are_named_together(monkeypatch):

@@ -83,15 +83,17 @@ def test_k_tau_follows_the_string_model(recovery):
 
 
 def test_a_fit_whose_window_corrections_hide_a_held_load_is_made_again():
-    """The diagnosis's motor-Coulomb test log (the friction not modelled), fitted
-    on its first 21 s: the fit holds the load in place with guide friction
-    (its force, predicted from the data's states, 38 % of its spread off), at
-    a lower loss than the true optimum's, which the windows' state corrections
-    hide. Fitted again along the second path, the force is a few per cent off
-    and the guide friction the truth's; that fit is kept and said so."""
+    """A motor-Coulomb log of the diagnosis's test rig (20 mN m, the friction
+    not modelled), fitted on its first 21 s: the fit holds the load in place
+    with guide friction (its force, predicted from the data's states, 41 % of
+    its spread off), which the windows' state corrections hide. Fitted again
+    along the second path, the force is a few per cent off and the guide
+    friction the truth's; that fit is kept and said so. (The diagnosis's own
+    motor-Coulomb log, 8 mN m, seed 11, showed it until the rest offset was
+    fitted; of 48 such logs, 20 and 16 mN m at seed 19 still do.)"""
     rig = RigConfig(spring_k_n_per_m=600.0, spring_free_x_m=-0.01)
-    values = effects_from_public({"motor_coulomb": {"tau_c": 0.008}})
-    log, truth = generate(SynthConfig(rig=rig, duration_s=30.0, seed=11, values=values))
+    values = effects_from_public({"motor_coulomb": {"tau_c": 0.02}})
+    log, truth = generate(SynthConfig(rig=rig, duration_s=30.0, seed=19, values=values))
     result = I.fit_logs([log], spans=[(0, 2100)], options=I.FitOptions(progress=False), with_uncertainty=False)
     done = result.second_path
     assert done["channel"] == "f" and done["train_nrmse"]["f"] > HIDDEN_NRMSE
