@@ -48,6 +48,7 @@ START_NAMES = ("given", "equation error")  # `fit`'s start candidates, in order
 # true 4.98); revived, 1.95 at a lower loss (true 1.84; the fit of the whole
 # log, 1.88 +- 0.20).
 COLLAPSED = 1e-2
+LOGIT_EDGE = 1e-12  # how close to its bounds a logit coordinate is started
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,7 +120,9 @@ def _to_coord(value, coord):
     if transform == "log":
         return math.log(value / scale)
     if transform == "logit":
-        s = (value - lo) / (hi - lo)
+        # a value a fit left at a bound (its z past +-37, where s rounds to 0
+        # or 1: a rest offset of blind run 38) starts the next fit just inside
+        s = min(max((value - lo) / (hi - lo), LOGIT_EDGE), 1.0 - LOGIT_EDGE)
         return math.log(s / (1 - s))
     return value / scale
 

@@ -285,3 +285,15 @@ def test_a_full_refit_revives_a_log_parameter_it_started_near_zero(log_20s, monk
     assert float(ssq_kept) == float(ssq)
     np.testing.assert_array_equal(np.asarray(kept[0]), np.asarray(stuck[0]))
     assert kept[0][j] == stuck[0][j]
+
+
+@pytest.mark.parametrize("at", [-1.0, 1.0])
+def test_a_logit_value_at_its_bound_starts_the_next_fit_just_inside(at):
+    """A rest offset a fit left at +-q/2 (z far past 37, where the logistic
+    rounds to the bound) is a start like any other: its coordinate is finite
+    and maps back to within 1e-11 of the bound."""
+    coord = ("logit", 2e-5, -2e-5, 2e-5)
+    z = F._to_coord(at * 2e-5, coord)
+    assert np.isfinite(z) and abs(z) == pytest.approx(-np.log(F.LOGIT_EDGE), rel=1e-6)
+    assert float(F._to_value(z, coord)) == pytest.approx(at * 2e-5, abs=4e-5 * 1e-11)
+    assert F._to_coord(0.0, coord) == 0.0  # the middle is z = 0
