@@ -80,7 +80,7 @@ def draw_case(kind, rng, fraction=None, duration=60.0, x_phase="0"):
     cfg = dataclasses.replace(
         scenarios.config(rig, values, seed, duration=duration, hidden=hidden), noise_seed=int(rng.integers(1 << 31))
     )
-    phase = float(rng.uniform(-0.5, 0.5)) if x_phase == "random" else float(x_phase)
+    phase = scenarios.x_phase(x_phase, rng)
     if phase:
         cfg = dataclasses.replace(cfg, x_phase=phase)
         truth["x_phase"] = phase
@@ -234,7 +234,10 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=60.0, help="seconds per log (100 Hz)")
     p.add_argument("--entropy", type=int, help="repeat a run (default: fresh OS entropy)")
     p.add_argument(
-        "--x-phase", default="0", help="the x encoder's grid against the rest, in quanta, or 'random' (per log)"
+        "--x-phase",
+        default="0",
+        type=scenarios.x_phase_option,
+        help="the x encoder's grid against the rest, in quanta, or 'random' (per log)",
     )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "blind_benchmark.json")
     p.add_argument("--summarise", type=Path, help="recompute the summary of a finished run's JSON (its cases)")
@@ -249,16 +252,11 @@ def main(argv=None):
         p.error("--add-oracle needs --summarise RUN.json")
     if (args.kinds or args.cases) and not args.rerun:
         p.error("--kinds and --cases need --rerun RUN.json")
-    try:
-        scenarios.x_phase(args.x_phase, 0)
-    except ValueError as e:
-        p.error(str(e))
     if args.rerun:
         return rerun(args)
     if args.summarise:
         old = add_oracle(args.summarise, args) if args.add_oracle else json.loads(args.summarise.read_text())
-        args.duration = old["duration_s"]
-        args.x_phase = old.get("plan", {}).get("x_phase", "0")
+        _as_planned(old, args)
         results = summarise(old["cases"], np.random.SeedSequence(old["entropy"]), args, old["wall_s"], old["complete"])
         args.summarise.write_text(json.dumps(results, indent=2, default=float) + "\n")
         report(results)
@@ -335,13 +333,20 @@ def said_not_identifiable(cases) -> dict:
     return out
 
 
+def _as_planned(old: dict, args) -> None:
+    """`args` set as the finished run `old` was planned: its cases per kind,
+    duration and x grid (runs before the plan was recorded: the defaults)."""
+    plan = old.get("plan", {})
+    for key in ("per_effect", "controls", "hidden"):
+        setattr(args, key, plan.get(key, getattr(args, key)))
+    args.duration = old["duration_s"]
+    args.x_phase = plan.get("x_phase", "0")
+
+
 def _recorded(path: Path, args):
     """`(recorded case, kind, fraction, generator)` of a finished run, in its order."""
     old = json.loads(path.read_text())
-    for key in ("per_effect", "controls", "hidden"):
-        setattr(args, key, old.get("plan", {}).get(key, getattr(args, key)))
-    args.duration = old["duration_s"]
-    args.x_phase = old.get("plan", {}).get("x_phase", "0")
+    _as_planned(old, args)
     ss = np.random.SeedSequence(old["entropy"])
     return old, ss, [(case, *rest) for case, rest in zip(old["cases"], _plan(ss, args), strict=False)]
 

@@ -42,13 +42,14 @@ def main(argv=None):
     p.add_argument("--logs", type=int, default=12)
     p.add_argument("--seed0", type=int, default=5000, help="first log's seed (log k: seed0 + k)")
     p.add_argument("--catalogue-only", action="store_true", help="do not force the learned correction")
-    p.add_argument("--x-phase", default="0", help="the x encoder's grid against the rest, in quanta, or 'random'")
+    p.add_argument(
+        "--x-phase",
+        default="0",
+        type=scenarios.x_phase_option,
+        help="the x encoder's grid against the rest, in quanta, or 'random'",
+    )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "calibrate_diagnose.json")
     args = p.parse_args(argv)
-    try:
-        scenarios.x_phase(args.x_phase, 0)
-    except ValueError as e:
-        p.error(str(e))
     rows = []
     t0 = time.perf_counter()
     for k in range(args.logs):

@@ -188,6 +188,7 @@ def main(argv=None):
     p.add_argument(
         "--x-phase",
         default="0",
+        type=scenarios.x_phase_option,
         help="with --random-rigs: the linear encoder's grid against the true rest, in quanta, or 'random' (per rig)",
     )
     p.add_argument("--methods", default="cluster", help="uncertainty methods, comma-separated (cluster, gn, channels)")
@@ -197,10 +198,6 @@ def main(argv=None):
         p.error("--random-rigs: at least 2")
     if args.seeds < 2 or args.substeps < 1:
         p.error("--seeds must be at least 2 and --substeps positive")
-    try:
-        scenarios.x_phase(args.x_phase, 0)
-    except ValueError as e:
-        p.error(str(e))
     result = random_rigs(args) if args.random_rigs else noise_seeds(args)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")

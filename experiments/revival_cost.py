@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     rows = []
     for n, i in enumerate(idx):
         case, kind, frac, rng = recorded[i]
-        cfg, _ = B.draw_case(kind, rng, frac, old["duration_s"])
+        cfg, _ = B.draw_case(kind, rng, frac, old["duration_s"], shape.x_phase)
         log, doc = generate(cfg)
         if not rows:
             diagnose_log(log, "compile.csv", progress=False)

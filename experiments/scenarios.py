@@ -3,6 +3,7 @@ the blind benchmark (each draws with its own seeds)."""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 
@@ -52,17 +53,30 @@ def effect_free(seed: int, duration: float = 60.0, x_phase: float = 0.0) -> Synt
     return dataclasses.replace(config(rig, values, seed, duration), x_phase=x_phase)
 
 
-def x_phase(arg: str, seed: int) -> float:
-    """An `--x-phase` option's value for log `seed`: the number given, or with
-    `random` a draw uniform in [-0.5, 0.5) from the seed (a real rig's linear
-    encoder lies anywhere against the rest; the synthetic rig's default, 0,
-    puts a grid point on it). ValueError outside [-0.5, 0.5]."""
-    if arg == "random":
-        return float(np.random.default_rng([seed, 7]).uniform(-0.5, 0.5))
-    value = float(arg)
-    if not -0.5 <= value <= 0.5:
-        raise ValueError(f"--x-phase: a number in [-0.5, 0.5] or 'random', got {arg!r}")
-    return value
+def x_phase_option(arg: str) -> str:
+    """The `type` of an `--x-phase` option: `random`, or a number of quanta in
+    [-0.5, 0.5] (the linear encoder's grid against the rest; the synthetic
+    rig's default, 0, puts a grid point on it), kept as given."""
+    if arg != "random":
+        try:
+            ok = -0.5 <= float(arg) <= 0.5
+        except ValueError:
+            ok = False
+        if not ok:
+            raise argparse.ArgumentTypeError(f"a number in [-0.5, 0.5] or 'random', got {arg!r}")
+    return arg
+
+
+def x_phase(arg: str, rng: np.random.Generator | int) -> float:
+    """An `--x-phase` option's value (`x_phase_option`) for one log: the number
+    given, or with `random` a draw uniform in [-0.5, 0.5) from `rng` (a log's
+    seed: from its own generator, default_rng([seed, 7])), as a real rig's
+    linear encoder lies anywhere against the rest."""
+    if arg != "random":
+        return float(arg)
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng([rng, 7])
+    return float(rng.uniform(-0.5, 0.5))
 
 
 def log_between(lo: float, hi: float, fraction: float) -> float:

@@ -48,10 +48,11 @@ from ._fit import (
     fit,
     initial_point,
 )
-from ._fitlogs import BASELINE_FREE, models_for, start_values
+from ._fitlogs import models_for, start_values
 from ._report import _finding, _report
 from ._rival import against_rival, named_finding
 from ._stage import (
+    DIAGNOSED,
     EFFECT_PARAMS,
     Stage,
     _gain,
@@ -148,7 +149,7 @@ def validation_loss(
             if (k in start and (k not in EFFECT_PARAMS or k in own)) or k == REST_OFFSET
         },
     }
-    free = BASELINE_FREE + (REST_OFFSET,) + EFFECT_PARAMS
+    free = DIAGNOSED + EFFECT_PARAMS
     mask = _mask(free, effects)
     sigma = np.stack([d.sigma for d in datas])
     _, _, val, _ = _problems(models, datas, free, vals, options, n_train, n, mask, sigma)
@@ -201,7 +202,8 @@ def _diagnose(ahead, log, log_name, train_fraction, plots, progress, options, al
     def loc(y, effects=()):
         m = jnp.asarray(_mask(train.free, effects))
         tr, va = (eqx.tree_at(lambda q: q.mask, p, m) for p in (train, val))
-        return _locate(tr, st_t, y, va, st_v, n, log.t, states, sigma_noise, dt, (log.x, float(datas[0].quanta[2])))
+        x_read = (log.x, float(datas[0].quanta[L.CHANNELS.index("x")]))
+        return _locate(tr, st_t, y, va, st_v, n, log.t, states, sigma_noise, dt, x_read)
 
     y_base = base.solution
     stages = {(): Stage((), y_base, base.values, _validation(val, y_base[0], mask0))}
@@ -550,9 +552,10 @@ def _locate(train, st_t, y, val, st_v, n, t, states, sigma, dt, x_read):
     (`L.beyond_quantum`)."""
     series = _series(train, st_t, y, val, st_v, y[0], n)
     ok = np.all(np.isfinite(series), axis=1) & (np.arange(n) < st_v[0])
-    res = {c: series[ok, k] for k, c in enumerate(L.CHANNELS)}
-    x_dwelt = L.beyond_quantum(series[:, L.CHANNELS.index("x")], x_read[0], x_read[1])
-    res["x"] = x_dwelt[ok]
+    scored = series.copy()  # `series` is returned as the residual was
+    ix = L.CHANNELS.index("x")
+    scored[:, ix] = L.beyond_quantum(series[:, ix], x_read[0], x_read[1])
+    res = {c: scored[ok, k] for k, c in enumerate(L.CHANNELS)}
     st = {k: v[ok] for k, v in states.items()}
     taus = {c: L.noise_correlation_time(e) for c, e in res.items()}
     pats = L.patterns(res, st, sigma, taus)

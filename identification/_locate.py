@@ -150,8 +150,8 @@ def beyond_quantum(e: np.ndarray, reading: np.ndarray, quantum: float, min_len: 
     """The residual `e` of a quantised channel with, over each dwell (a run of
     at least `min_len` equal `reading`s), only what exceeds half a quantum
     kept: sign(e) max(|e| - q/2, 0). There the quantisation error is one fixed
-    draw within +-q/2, not noise that averages away; a model that is right
-    leaves it whole. (The rest dwell of an effect-free log whose linear
+    draw within +-q/2, not noise that averages away, and of a model that is
+    right nothing is left there. (The rest dwell of an effect-free log whose linear
     encoder's grid lay 0.42 quanta off the rest read as a load position 2.1 um
     high where the voltage is small, z 5.2.) Elsewhere `e` is unchanged."""
     e = np.asarray(e, float)

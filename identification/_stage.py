@@ -37,6 +37,8 @@ from ._tsa import REST_OFFSET
 from ._unhidden import scores
 
 EFFECT_PARAMS = tuple(n for e in EFFECTS.values() for n in e.internal)
+# what a diagnosis (one log) fits in every model: the baseline and the rest offset
+DIAGNOSED = BASELINE_FREE + (REST_OFFSET,)
 
 
 @dataclasses.dataclass
@@ -62,9 +64,9 @@ def _own(effects) -> set[str]:
 
 
 def _mask(free, effects=()) -> np.ndarray:
-    """1 for the baseline's parameters and those of `effects`, among the names `free`."""
+    """1 for the baseline's parameters (`DIAGNOSED`) and those of `effects`, among the names `free`."""
     own = _own(effects)
-    return np.array([1.0 if n in BASELINE_FREE or n in own or n == REST_OFFSET else 0.0 for n in free])
+    return np.array([1.0 if n in DIAGNOSED or n in own else 0.0 for n in free])
 
 
 def _validation(problem_val: Problem, z, mask) -> dict:
@@ -97,7 +99,7 @@ def _most_active(free, extra: int = 0) -> int:
     Jacobian's columns, `Problem.columns`): the baseline's, the two effects with
     the most (forward selection stops at two), and `extra` (a correction group)."""
     most = sorted(len(EFFECTS[e].internal) for e in EFFECTS)[-2:]
-    return sum(n in BASELINE_FREE or n == REST_OFFSET for n in free) + sum(most) + extra
+    return sum(n in DIAGNOSED for n in free) + sum(most) + extra
 
 
 def catalogue_models(log):
@@ -107,7 +109,7 @@ def catalogue_models(log):
     models, datas = models_for([log], tuple(EFFECTS))
     values = start_values([log])
     held = models[0].unresolved(values, log.dt)
-    return models, datas, values, tuple(n for n in BASELINE_FREE if n not in held) + (REST_OFFSET,) + EFFECT_PARAMS
+    return models, datas, values, tuple(n for n in DIAGNOSED if n not in held) + EFFECT_PARAMS
 
 
 def _problems(models, datas, free, values, options, n_train, n, mask, sigma, columns=None):
