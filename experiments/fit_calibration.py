@@ -1,21 +1,27 @@
 """Calibration of the fit's standard errors: 20 noise seeds of one synthetic rig,
 or single fits of many random rigs.
 
-    python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--methods cluster,gn,channels] [-o PATH]
-    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [--x-phase random] [-o PATH]
+    python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--x-phase random]
+        [--methods cluster,gn,channels] [-o PATH]
+    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [--x-phase random]
+        [--methods cluster,hessian] [-o PATH]
 
 Noise seeds: the same rig, excitation and start (30 % off the truth); only the
-sensor noise differs between runs. The rig is a fixed one, or with
+sensor noise differs between runs (with `--x-phase random`, the linear
+encoder's grid too, drawn per noise seed: every sensor error the rig's motion
+leaves free). The rig is a fixed one, or with
 `--rig-seed` a random rig of the blind benchmark's kind (experiments/scenarios.py).
 For each parameter: how often the truth lies within +-2 standard errors
 (target 85-99 %), the mean relative error (bias) and its standard error
 across seeds, the spread, and the mean relative standard error; for each of
-`--methods` of `uncertainty` on the same fits (the first, the fit command's
-cluster sandwich, in `parameters`, the others in `by_method`).
+`--methods` of `uncertainty` on the same fits (the first in `parameters`,
+the others in `by_method`; the fit command's is `hessian`, the cluster
+sandwich on the exact Hessian, and `cluster` the same on Gauss-Newton's).
 
 Random rigs (`--random-rigs`): effect-free rigs of the blind benchmark's kind
 (seeds seed0..), each log fitted once as `identification fit` does (nominal
-start, both starts, the cluster sandwich); per parameter the coverage, the
+start, both starts), its errors by each of `--methods` (the first in
+`coverage`, the others in `coverage_by_method`); per parameter the coverage, the
 median and largest |error| / standard error, and the median relative error.
 `--x-phase`: the linear encoder's grid against the true rest position, in
 quanta (`SynthConfig.x_phase`): 0, the synthetic rig's default, puts a grid
@@ -103,7 +109,8 @@ def coverage(fits) -> dict:
 
 
 def random_rigs(args) -> dict:
-    fits, phases, t0 = [], [], time.perf_counter()
+    methods = args.methods.split(",")
+    fits, phases, t0 = {m: [] for m in methods}, [], time.perf_counter()
     options = I.FitOptions(substeps=args.substeps, progress=False, every_start=True)
     for k in range(args.random_rigs):
         seed = args.seed0 + k
@@ -111,21 +118,29 @@ def random_rigs(args) -> dict:
         log, doc = generate(scenarios.effect_free(seed, args.duration, phases[-1]))
         truth = doc["truth"]["values"]
         res = I.fit_logs([log], options=options)
-        se = res.uncertainty.stderr
-        fits.append({n: (res.values[n], truth[n], se.get(n)) for n in res.free if n in truth})
-        z = " ".join(
-            f"{n} {(v - t) / s:+.1f}" if s else f"{n} -" for n, (v, t, s) in fits[-1].items() if n in ("J", "r", "k_s")
-        )
-        print(f"rig {k + 1:2d}/{args.random_rigs} (seed {seed}): {res.wall_s:5.1f} s; z {z}", flush=True)
-    table = coverage(fits)
-    print(f"\n{'param':6s} {'within 2SE':>10s} {'n/i':>4s} {'median |z|':>10s} {'max |z|':>8s} {'median err %':>12s}")
-    for n, e in table.items():
-        med, mx = e["median_abs_z"], e["max_abs_z"]
-        print(
-            f"{n:6s} {e['within_2se']:>4d}/{e['rigs'] - e['not_identifiable']:<5d} {e['not_identifiable']:>4d} "
-            f"{med if med is None else round(med, 2)!s:>10s} {mx if mx is None else round(mx, 1)!s:>8s} "
-            f"{100 * e['median_rel_error']:12.3f}"
-        )
+        line = []
+        for m in methods:
+            se = (res.uncertainty if m == res.stderr_method else I.uncertainty(res, method=m)).stderr
+            fits[m].append({n: (res.values[n], truth[n], se.get(n)) for n in res.free if n in truth})
+            z = " ".join(
+                f"{n} {(v - t) / s:+.1f}" if s else f"{n} -"
+                for n, (v, t, s) in fits[m][-1].items()
+                if n in ("J", "r", "k_s")
+            )
+            line.append(f"{m} {z}" if len(methods) > 1 else z)
+        print(f"rig {k + 1:2d}/{args.random_rigs} (seed {seed}): {res.wall_s:5.1f} s; z {'; '.join(line)}", flush=True)
+    tables = {m: coverage(fits[m]) for m in methods}
+    for m, table in tables.items():
+        print(f"\nmethod {m}")
+        print(f"{'param':6s} {'within 2SE':>10s} {'n/i':>4s} {'median |z|':>10s} {'max |z|':>8s} {'median err %':>12s}")
+        for n, e in table.items():
+            med, mx = e["median_abs_z"], e["max_abs_z"]
+            print(
+                f"{n:6s} {e['within_2se']:>4d}/{e['rigs'] - e['not_identifiable']:<5d} {e['not_identifiable']:>4d} "
+                f"{med if med is None else round(med, 2)!s:>10s} {mx if mx is None else round(mx, 1)!s:>8s} "
+                f"{100 * e['median_rel_error']:12.3f}"
+            )
+    table = tables[methods[0]]
     return {
         "random_rigs": args.random_rigs,
         "seeds": [args.seed0, args.seed0 + args.random_rigs - 1],
@@ -134,8 +149,10 @@ def random_rigs(args) -> dict:
         "x_phase": args.x_phase,
         "x_phases": phases,
         "wall_s": time.perf_counter() - t0,
+        "methods": methods,
         "coverage": table,
-        "fits": [{n: list(v) for n, v in f.items()} for f in fits],
+        "coverage_by_method": {m: t for m, t in tables.items() if m != methods[0]},
+        "fits": [{n: list(v) for n, v in f.items()} for f in fits[methods[0]]],
         "note": "effect-free synthetic rigs (tsa_jax.synth, experiments/scenarios.py), one fit each from the "
         "fit command's defaults; (estimate, truth, se) per parameter in fits",
     }
@@ -150,14 +167,16 @@ def noise_seeds(args) -> dict:
         base = SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024)
     else:
         base = scenarios.effect_free(args.rig_seed, args.duration)
+    phases = []
     for k in range(args.seeds):
-        log, doc = generate(dataclasses.replace(base, noise_seed=1000 + k))
+        phases.append(scenarios.x_phase(args.x_phase, 1000 + k))
+        log, doc = generate(dataclasses.replace(base, noise_seed=1000 + k, x_phase=phases[-1]))
         truth = doc["truth"]["values"]
         rng = np.random.default_rng(5)
         start = {n: truth[n] * (1 + 0.3 * rng.choice([-1.0, 1.0])) for n in I.BASELINE_FREE}
         res = I.fit_logs([log], start=start, options=I.FitOptions(substeps=args.substeps, progress=False))
         for m in methods:
-            unc = res.uncertainty if m == "cluster" else I.uncertainty(res, method=m)
+            unc = res.uncertainty if m == res.stderr_method else I.uncertainty(res, method=m)
             rows[m].append({n: (res.values[n], unc.stderr.get(n)) for n in res.free if n in truth})
         done = ", ".join(f"{n} {100 * (res.values[n] / truth[n] - 1):+.2f}%" for n in ("R", "K_t", "r", "k_s"))
         print(f"seed {k + 1:2d}/{args.seeds}: loss {res.loss:.3f}, {res.wall_s:5.1f} s; {done}", flush=True)
@@ -168,6 +187,8 @@ def noise_seeds(args) -> dict:
         "substeps": args.substeps,
         "rig": base.rig.to_dict(),
         "rig_seed": args.rig_seed,
+        "x_phase": args.x_phase,
+        "x_phases": phases,
         "values": dict(base.values),
         "wall_s": time.perf_counter() - t0,
         "methods": methods,
@@ -189,9 +210,11 @@ def main(argv=None):
         "--x-phase",
         default="0",
         type=scenarios.x_phase_option,
-        help="with --random-rigs: the linear encoder's grid against the true rest, in quanta, or 'random' (per rig)",
+        help="the linear encoder's grid against the true rest, in quanta, or 'random' (per rig, or per noise seed)",
     )
-    p.add_argument("--methods", default="cluster", help="uncertainty methods, comma-separated (cluster, gn, channels)")
+    p.add_argument(
+        "--methods", default="hessian", help="uncertainty methods, comma-separated (hessian, cluster, gn, channels)"
+    )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_calibration.json")
     args = p.parse_args(argv)
     if args.random_rigs is not None and args.random_rigs < 2:

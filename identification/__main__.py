@@ -41,6 +41,18 @@ def parser() -> Parser:
         help="descend only from whichever of the given (or nominal) start and the equation-error estimates "
         "explains the data better (default: from both, the likelier optimum kept, as diagnose's baseline does)",
     )
+    # hessian: on 24 random rigs (the encoder's grid drawn) the cluster sandwich
+    # on Gauss-Newton's curvature covered J, r and k_s on 12, 10 and 12 of 24,
+    # on the exact Hessian on 14, 12, 14; over 20 sensor draws of rig 8001 on
+    # 12, 12, 9 against 17, 17, 15 (fit_calibration.py; BLIND_RUNS.md, session 33)
+    f.add_argument(
+        "--stderr-method",
+        choices=("hessian", "cluster", "gn", "channels"),
+        default="hessian",
+        help="how the standard errors are taken: the cluster sandwich over windows on the exact Hessian "
+        "(default) or on its Gauss-Newton part (cluster), or Gauss-Newton with the residuals' "
+        "autocorrelation (gn), or per channel (channels)",
+    )
     f.add_argument("--quiet", action="store_true", help="no progress bar")
 
     s = sub.add_parser(
@@ -99,7 +111,7 @@ def _fit(args) -> int:
     options = FitOptions(
         window_s=args.window, substeps=args.substeps, progress=not args.quiet, every_start=not args.one_start
     )
-    result = fit_logs(logs, free, start, effects, options)
+    result = fit_logs(logs, free, start, effects, options, stderr_method=args.stderr_method)
     doc = params_document(result)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(doc, indent=2) + "\n")
@@ -115,6 +127,8 @@ def _fit(args) -> int:
 def _print_table(result) -> None:
     import tsa_jax as T
 
+    from ._tsa import rest_offset_names
+
     unc = result.uncertainty
     names = [s.name for s in T.PARAM_SPECS if s.name in result.free or (unc and s.name in unc.stderr)]
     print(f"{'parameter':10s} {'value':>12s} {'std. error':>12s}")
@@ -127,7 +141,7 @@ def _print_table(result) -> None:
     print(f"{'p0':10s} {result.values['p0']:12.6g} {p0_se:>12s} (derived from the rest state)")
     for k, pl in enumerate(result.per_log):
         se = pl.get("x_zero_stderr")
-        label = "x_zero" if len(result.per_log) == 1 else f"x_zero[{k}]"
+        label = rest_offset_names(len(result.per_log))[k]
         print(
             f"{label:10s} {pl['x_zero']:12.3g} {(f'{se:.3g}' if se else '-'):>12s} "
             "(rest offset: true position at rest less the x reading)"
@@ -144,6 +158,15 @@ def _print_table(result) -> None:
     )
 
 
+def fitted_rest_offset(doc: dict, log_path: Path) -> float | None:
+    """The rest offset `x_zero` [m] that `doc` (a params.json) fitted to the log
+    at `log_path`, from its `fit.per_log`; None if it was not fitted to that log."""
+    for entry in (doc.get("fit") or {}).get("per_log") or []:
+        if entry.get("log") and entry.get("x_zero") is not None and Path(entry["log"]).resolve() == log_path.resolve():
+            return float(entry["x_zero"])
+    return None
+
+
 def _simulate(args) -> int:
     from tsa_jax.logs import read_log, write_log
     from tsa_jax.paramsfile import read_params
@@ -154,7 +177,14 @@ def _simulate(args) -> int:
     log = read_log(args.log)
     if args.substeps < 1:
         raise ValueError("--substeps must be positive")
-    pred = replay(doc["values"], log, args.substeps)
+    values = dict(doc["values"])
+    x_zero = fitted_rest_offset(doc, args.log)
+    if x_zero is not None:
+        # the log this params.json was fitted to: its reading at rest was off by
+        # the fitted rest offset, which p0 (derived from that reading) needs back
+        values["x_zero"] = x_zero
+        print(f"rest offset x_zero {x_zero:.3g} m from the fit of this log")
+    pred = replay(values, log, args.substeps)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     write_log(args.output, pred)
     print(f"wrote {args.output} ({len(pred)} samples)")

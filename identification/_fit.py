@@ -416,6 +416,7 @@ class FitResult:
     k_tau: dict | None = None
     # what the check against a hidden optimum did (`_unhidden.unhidden`); None: nothing
     second_path: dict | None = None
+    stderr_method: str | None = None  # `uncertainty`'s method for `.uncertainty` (set by `fit_logs`)
 
 
 def build_problem(

@@ -58,13 +58,16 @@ def fit_logs(
     spans=None,
     label: str = "fit",
     with_uncertainty: bool = True,
+    stderr_method: str = "hessian",
 ) -> FitResult:
     """Fit `free` (plus the internal parameters of `effects`) to one or more logs,
     shared across logs; `p0` is derived per log, with its rest offset
     (`x_zero`, `x_zero_k`: always fitted, reported in `per_log`). The fit is checked against
     an optimum the windows' state corrections hide (`unhidden`; what was done
-    in `.second_path`). Adds `.uncertainty` and `.k_tau` (from the first log)
-    to the result."""
+    in `.second_path`). Adds `.uncertainty` (`stderr_method` as `uncertainty`'s
+    `method`: by default the cluster sandwich on the exact Hessian, as the
+    Gauss-Newton curvature overstates what the logs say of J, r and k_s) and
+    `.k_tau` (from the first log) to the result."""
     models, datas = models_for(logs, effects)
     values = start_values(logs, start)
     free = tuple(free) + tuple(n for e in effects for n in EFFECTS[e].internal if n not in free)
@@ -76,7 +79,8 @@ def fit_logs(
     result, second_path = unhidden(result, models, datas, free, values, options, spans, say, label)
     result.effects, result.logs, result.second_path = tuple(effects), logs, second_path
     if with_uncertainty:
-        result.uncertainty = uncertainty(result)
+        result.uncertainty = uncertainty(result, method=stderr_method)
+        result.stderr_method = stderr_method
         result.p0_stderr = _p0_stderr(result)
         for name, reason in held.items():
             result.uncertainty.mark_unresolved(name, reason)
@@ -147,5 +151,7 @@ def params_document(result: FitResult) -> dict:
         # log parameters the start and the optimum had near zero, descended again from their scale (null: none)
         "revived": result.start.get("revived"),
         "second_path": result.second_path,
+        # how `stderr` was taken (`identification.uncertainty`'s method)
+        "stderr_method": result.stderr_method if unc else None,
     }
     return doc

@@ -11,7 +11,10 @@ whatever the correlation inside a window. (`method="gn"` instead inflates the
 plain estimate by the residuals' integrated autocorrelation time;
 `method="channels"` is the sandwich Cov = (A^T A)^-1 (sum_c s_c^2 tau_c
 A_c^T A_c) (A^T A)^-1 with each channel c's own noise scale and
-autocorrelation time, for weights that are not the noise's.)
+autocorrelation time, for weights that are not the noise's; `method="hessian"`
+the cluster sandwich with the exact Hessian A^T A + T for its bread, where the
+outputs bend within the errors and Gauss-Newton's curvature overstates the
+information: `_hessian`.)
 
 A parameter is *not identifiable* when its relative standard error exceeds a
 threshold, or when it carries weight in a near-null direction of the global
@@ -27,6 +30,7 @@ import math
 import numpy as np
 
 from ._fit import FitResult, check_columns, jacobian, residuals, values_of
+from ._hessian import second_order_term
 
 
 @dataclasses.dataclass
@@ -98,11 +102,30 @@ def channel_meat(A: np.ndarray, r: np.ndarray, channel: np.ndarray, taus, dof_ra
     return meat
 
 
+def _exact_bread(problem, y, info, active, blind) -> np.ndarray:
+    """The inverse of the exact Hessian `A^T A + T` (`_hessian`) over the columns
+    of `info` (the active, seen parameters, then the nuisances), its eigenvalues
+    taken by magnitude: a fit stopped short of its optimum can sit where the sum
+    of squares bends down along some direction, and there a negative curvature
+    bounds a parameter no less than a positive one (not proven better)."""
+    T = second_order_term(problem, y)
+    F = len(problem.free)
+    glob = np.flatnonzero(active)[~blind]
+    idx = np.concatenate([glob, np.arange(F, T.shape[0])])
+    H = info + T[np.ix_(idx, idx)]
+    evals, evecs = np.linalg.eigh(H)
+    mag = np.abs(evals)
+    keep = mag > mag.max() * 1e-14
+    return (evecs[:, keep] / mag[keep]) @ evecs[:, keep].T
+
+
 def uncertainty(
     result: FitResult, rel_threshold: float = 0.5, null_ratio: float = 1e-9, method: str = "cluster"
 ) -> Uncertainty:
     """Standard errors of `result.free` (physical units): `method` "cluster" (the
-    sandwich over windows, default) or "gn" (s^2 tau (A^T A)^-1)."""
+    sandwich over windows, default), "gn" (s^2 tau (A^T A)^-1), "channels"
+    (per-channel noise), or "hessian" (the cluster sandwich with the exact
+    Hessian A^T A + T for its bread instead of Gauss-Newton's A^T A: `_hessian`)."""
     return uncertainty_at(
         result.problem, result.solution, result.values, result.windows.scored, rel_threshold, null_ratio, method
     )
@@ -143,13 +166,14 @@ def uncertainty_at(
     evals, evecs = np.linalg.eigh(info)
     keep = evals > evals.max() * 1e-14
     inv = (evecs[:, keep] / evals[keep]) @ evecs[:, keep].T
-    if method == "cluster":
+    if method in ("cluster", "hessian"):
         # Cluster-robust (sandwich) covariance with the windows as clusters: it
         # holds for any correlation of the residuals inside a window.
         W = problem.weight.shape[0]
         G = np.einsum("wkp,wk->wp", A.reshape(W, -1, A.shape[1]), r.reshape(W, -1))
         meat = G.T @ G * (W / max(W - 1, 1)) * ((n - 1) / dof)
-        cov = (inv @ meat @ inv)[:n_glob, :n_glob]
+        bread = inv if method == "cluster" else _exact_bread(problem, y, info, active, blind)
+        cov = (bread @ meat @ bread)[:n_glob, :n_glob]
     elif method == "gn":
         cov = s2 * tau * inv[:n_glob, :n_glob]
     elif method == "channels":
@@ -162,7 +186,7 @@ def uncertainty_at(
         meat = channel_meat(A[rows], r[rows], channel[rows], taus, dof / n)
         cov = (inv @ meat @ inv)[:n_glob, :n_glob]
     else:
-        raise ValueError(f"unknown method {method!r} (cluster, gn, channels)")
+        raise ValueError(f"unknown method {method!r} (cluster, gn, channels, hessian)")
     se_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
 
     # Global information with the nuisances eliminated (Schur complement).

@@ -51,6 +51,7 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert doc["schema"] == "tsa-params/1"
     assert doc["params"]["R"] == pytest.approx(truth["R"], rel=0.02)
     assert doc["stderr"]["L_a"] is None
+    assert doc["fit"]["stderr_method"] == "hessian"
     assert sorted(p.name for p in plots.iterdir()) == [
         "fit_channels.png",
         "fit_params.png",
@@ -68,6 +69,25 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     # an open-loop replay of the same input from the fitted model follows the log
     assert np.sqrt(np.mean((p.x - m.x) ** 2)) < 1e-3
     assert np.sqrt(np.mean((p.f - m.f) ** 2)) < 0.5
+    # ... from the true rest position: the fitted rest offset of this log is
+    # put back (p0 moves by it: the start by exactly that, the rest of the
+    # trace about as much, the spring pulling a little against it)
+    x_zero = doc["fit"]["per_log"][0]["x_zero"]
+    assert f"rest offset x_zero {x_zero:.3g} m" in capsys.readouterr().out
+    from identification import replay
+    from tsa_jax.paramsfile import read_params
+
+    without = replay(read_params(out)["values"], m)
+    assert x_zero != 0.0
+    assert p.x[0] - without.x[0] == pytest.approx(x_zero, rel=1e-6)
+    np.testing.assert_allclose(p.x - without.x, x_zero, rtol=0.2)
+    # another log (not the one fitted): no offset
+    other = tmp_path / "other.csv"
+    other.write_text(short_log.read_text())
+    other.with_suffix(".json").write_text(short_log.with_suffix(".json").read_text())
+    assert main(["simulate", "--params", str(out), str(other), "-o", str(tmp_path / "p2.csv")]) == 0
+    assert "rest offset" not in capsys.readouterr().out
+    np.testing.assert_allclose(logs.read_log(tmp_path / "p2.csv").x, without.x, rtol=0, atol=1e-12)
 
 
 def test_fit_descends_from_both_starts_unless_told_one(short_log, tmp_path):
@@ -170,3 +190,8 @@ def test_the_installed_xla_accepts_the_compile_settings():
     from identification._runtime import FUSION_EMITTERS_OFF, xla_flags
 
     assert (FUSION_EMITTERS_OFF in flags) == (FUSION_EMITTERS_OFF in xla_flags(""))  # as this jaxlib is gated
+
+
+def test_an_unknown_stderr_method_exits_2(short_log, tmp_path, capsys):
+    argv = ["fit", str(short_log), "-o", str(tmp_path / "p.json"), "--stderr-method", "newton"]
+    _one_line_error(capsys, argv, "--stderr-method", "newton")
