@@ -18,8 +18,8 @@ shift both.
 On effect-free random rigs of the blind benchmark's kind (one fit each, as
 `identification fit` runs, the linear encoder's grid drawn per rig by
 default): per parameter and refit mode, how often the truth lies within two
-sandwich errors and within two bootstrap errors, and the median ratio of the
-two errors. The rigs are simulated (tsa_jax.synth), not real ones.
+errors of the sandwich on Gauss-Newton's curvature and within two bootstrap
+errors, and the median ratio of the two errors. The rigs are simulated (tsa_jax.synth), not real ones.
 """
 
 from __future__ import annotations
@@ -181,7 +181,9 @@ def _rig(seed: int, args, modes) -> dict:
     log, doc = generate(scenarios.effect_free(seed, args.duration, scenarios.x_phase(args.x_phase, seed)))
     truth = doc["truth"]["values"]
     options = I.FitOptions(substeps=args.substeps, progress=False, every_start=True)
-    res = I.fit_logs([log], options=options)
+    # against the sandwich on Gauss-Newton's curvature, as measured (session 33,
+    # before the fit command took the exact Hessian's: fit_calibration.py)
+    res = I.fit_logs([log], options=options, stderr_method="cluster")
     models, datas = models_for([log], res.effects)
     row = {"seed": seed, "fit_s": res.wall_s, "params": {}}
     names = [n for n in res.free if n in truth]
@@ -262,7 +264,7 @@ def main(argv=None) -> int:
         "coverage": table,
         "rigs": rows,
         "note": "effect-free synthetic rigs (tsa_jax.synth, experiments/scenarios.py); coverage: the truth within "
-        "two errors (the fit's cluster sandwich, and each mode's bootstrap root mean square)",
+        "two errors (the cluster sandwich on Gauss-Newton's curvature, and each mode's bootstrap root mean square)",
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")
