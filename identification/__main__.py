@@ -10,6 +10,7 @@ from pathlib import Path
 from tsa_jax._cli import Parser
 
 from ._runtime import configure_jax
+from ._uncertainty import STDERR_METHODS
 
 
 def parser() -> Parser:
@@ -47,8 +48,8 @@ def parser() -> Parser:
     # 12, 12, 9 against 17, 17, 15 (fit_calibration.py; BLIND_RUNS.md, session 33)
     f.add_argument(
         "--stderr-method",
-        choices=("hessian", "cluster", "gn", "channels"),
-        default="hessian",
+        choices=STDERR_METHODS,
+        default=STDERR_METHODS[0],
         help="how the standard errors are taken: the cluster sandwich over windows on the exact Hessian "
         "(default) or on its Gauss-Newton part (cluster), or Gauss-Newton with the residuals' "
         "autocorrelation (gn), or per channel (channels)",

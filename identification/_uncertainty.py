@@ -102,6 +102,10 @@ def channel_meat(A: np.ndarray, r: np.ndarray, channel: np.ndarray, taus, dof_ra
     return meat
 
 
+# `uncertainty`'s methods; the fit command takes the first (`fit_logs`'s default)
+STDERR_METHODS = ("hessian", "cluster", "gn", "channels")
+
+
 def _exact_bread(problem, y, info, active, blind) -> np.ndarray:
     """The inverse of the exact Hessian `A^T A + T` (`_hessian`) over the columns
     of `info` (the active, seen parameters, then the nuisances), its eigenvalues
@@ -186,7 +190,7 @@ def uncertainty_at(
         meat = channel_meat(A[rows], r[rows], channel[rows], taus, dof / n)
         cov = (inv @ meat @ inv)[:n_glob, :n_glob]
     else:
-        raise ValueError(f"unknown method {method!r} (cluster, gn, channels, hessian)")
+        raise ValueError(f"unknown method {method!r} ({', '.join(STDERR_METHODS)})")
     se_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
 
     # Global information with the nuisances eliminated (Schur complement).
@@ -259,4 +263,4 @@ def uncertainty_at(
     )
 
 
-__all__ = ["Uncertainty", "channel_meat", "uncertainty", "uncertainty_at"]
+__all__ = ["STDERR_METHODS", "Uncertainty", "channel_meat", "uncertainty", "uncertainty_at"]
