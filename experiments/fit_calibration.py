@@ -4,7 +4,7 @@ or single fits of many random rigs.
     python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--x-phase random]
         [--methods cluster,gn,channels] [-o PATH]
     python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [--x-phase random]
-        [--methods cluster,hessian] [-o PATH]
+        [--methods hessian,cluster] [--max-steps 40] [--tol 1e-4] [-o PATH]
 
 Noise seeds: the same rig, excitation and start (30 % off the truth); only the
 sensor noise differs between runs (with `--x-phase random`, the linear
@@ -111,7 +111,14 @@ def coverage(fits) -> dict:
 def random_rigs(args) -> dict:
     methods = args.methods.split(",")
     fits, phases, t0 = {m: [] for m in methods}, [], time.perf_counter()
-    options = I.FitOptions(substeps=args.substeps, progress=False, every_start=True)
+    options = I.FitOptions(
+        substeps=args.substeps,
+        progress=False,
+        every_start=True,
+        max_steps=args.max_steps,
+        rtol=args.tol,
+        atol=args.tol,
+    )
     for k in range(args.random_rigs):
         seed = args.seed0 + k
         phases.append(scenarios.x_phase(args.x_phase, seed))
@@ -148,6 +155,8 @@ def random_rigs(args) -> dict:
         "substeps": args.substeps,
         "x_phase": args.x_phase,
         "x_phases": phases,
+        "max_steps": args.max_steps,
+        "tol": args.tol,
         "wall_s": time.perf_counter() - t0,
         "methods": methods,
         "coverage": table,
@@ -206,6 +215,19 @@ def main(argv=None):
     p.add_argument("--seed0", type=int, default=8000, help="with --random-rigs: the first rig's seed")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    defaults = I.FitOptions()
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=defaults.max_steps,
+        help=f"with --random-rigs: optimiser steps per pass (the fit command's {defaults.max_steps})",
+    )
+    p.add_argument(
+        "--tol",
+        type=float,
+        default=defaults.rtol,
+        help=f"with --random-rigs: the optimiser's rtol and atol (the fit command's {defaults.rtol:g})",
+    )
     p.add_argument(
         "--x-phase",
         default="0",
@@ -219,8 +241,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.random_rigs is not None and args.random_rigs < 2:
         p.error("--random-rigs: at least 2")
-    if args.seeds < 2 or args.substeps < 1:
-        p.error("--seeds must be at least 2 and --substeps positive")
+    if args.seeds < 2 or args.substeps < 1 or args.max_steps < 1 or not args.tol > 0:
+        p.error("--seeds must be at least 2, --substeps and --max-steps positive, --tol above 0")
     result = random_rigs(args) if args.random_rigs else noise_seeds(args)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")
