@@ -42,7 +42,7 @@ from tsa_jax.synth import generate  # noqa: E402
 def basin(log, offsets, substeps) -> dict:
     """The fit of `log`, its k_s errors (cluster, gn, basin) and the profile points."""
     opts = I.FitOptions(substeps=substeps, progress=False, every_start=True, reweight=False)
-    free = I.fit_logs([log], options=opts)
+    free = I.fit_logs([log], options=opts, stderr_method="cluster")  # its "cluster" column: Gauss-Newton's bread
     base = sum_of_squares(free)
     se_z, s2tau = pooled_error(I.uncertainty(free, method="gn"), "k_s")
     points = [(c, held_rise(log, free, base, "k_s", free.values["k_s"] * math.exp(c * se_z), opts)[1]) for c in offsets]

@@ -98,7 +98,7 @@ def main(argv=None):
         substeps=args.substeps, progress=False, every_start=True, reweight=False, rtol=1e-10, atol=1e-10, max_steps=200
     )
     t0 = time.perf_counter()
-    free = I.fit_logs([log], options=opts)
+    free = I.fit_logs([log], options=opts, stderr_method="cluster")  # its "cluster" column: Gauss-Newton's bread
     base = sum_of_squares(free)
     gn = I.uncertainty(free, method="gn")
     se_z, s2tau = pooled_error(gn, args.param)
