@@ -70,16 +70,6 @@ class Bootstrap:
     seed: int
     wall_s: float
 
-    def to_json(self) -> dict:
-        return {
-            "draws": self.draws,
-            "failed": self.failed,
-            "seed": self.seed,
-            "wall_s": self.wall_s,
-            "stderr": self.stderr,
-            "shift": self.shift,
-        }
-
 
 def predicted_series(result: FitResult, datas: list[LogData], spans=None) -> list[np.ndarray]:
     """Each log's outputs (N, C) as the fitted windows predict them (with their

@@ -108,6 +108,11 @@ def coverage(fits) -> dict:
     return out
 
 
+def _errors(res, method: str):
+    """`res`'s `Uncertainty` by `method` (the fit's own where it took that one)."""
+    return res.uncertainty if method == res.stderr_method else I.uncertainty(res, method=method)
+
+
 def random_rigs(args) -> dict:
     methods = args.methods.split(",")
     fits, phases, t0 = {m: [] for m in methods}, [], time.perf_counter()
@@ -127,7 +132,7 @@ def random_rigs(args) -> dict:
         res = I.fit_logs([log], options=options)
         line = []
         for m in methods:
-            se = (res.uncertainty if m == res.stderr_method else I.uncertainty(res, method=m)).stderr
+            se = _errors(res, m).stderr
             fits[m].append({n: (res.values[n], truth[n], se.get(n)) for n in res.free if n in truth})
             z = " ".join(
                 f"{n} {(v - t) / s:+.1f}" if s else f"{n} -"
@@ -185,7 +190,7 @@ def noise_seeds(args) -> dict:
         start = {n: truth[n] * (1 + 0.3 * rng.choice([-1.0, 1.0])) for n in I.BASELINE_FREE}
         res = I.fit_logs([log], start=start, options=I.FitOptions(substeps=args.substeps, progress=False))
         for m in methods:
-            unc = res.uncertainty if m == res.stderr_method else I.uncertainty(res, method=m)
+            unc = _errors(res, m)
             rows[m].append({n: (res.values[n], unc.stderr.get(n)) for n in res.free if n in truth})
         done = ", ".join(f"{n} {100 * (res.values[n] / truth[n] - 1):+.2f}%" for n in ("R", "K_t", "r", "k_s"))
         print(f"seed {k + 1:2d}/{args.seeds}: loss {res.loss:.3f}, {res.wall_s:5.1f} s; {done}", flush=True)

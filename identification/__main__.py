@@ -140,9 +140,8 @@ def _print_table(result) -> None:
         print(f"{n:10s} {result.values[n]:12.6g} {shown:>12s}{rel}")
     p0_se = f"{result.p0_stderr:.3g}" if result.p0_stderr else "-"
     print(f"{'p0':10s} {result.values['p0']:12.6g} {p0_se:>12s} (derived from the rest state)")
-    for k, pl in enumerate(result.per_log):
+    for pl, label in zip(result.per_log, rest_offset_names(len(result.per_log)), strict=True):
         se = pl.get("x_zero_stderr")
-        label = rest_offset_names(len(result.per_log))[k]
         print(
             f"{label:10s} {pl['x_zero']:12.3g} {(f'{se:.3g}' if se else '-'):>12s} "
             "(rest offset: true position at rest less the x reading)"

@@ -19,7 +19,7 @@ from tsa_jax.paramsfile import to_document
 from ._fit import DEFAULT_OPTIONS, FitOptions, FitResult, fit, values_of
 from ._ktau import fit_k_tau
 from ._tsa import TSAFitModel, rest_offset_names
-from ._uncertainty import uncertainty
+from ._uncertainty import STDERR_METHODS, uncertainty
 from ._unhidden import unhidden
 
 BASELINE_FREE = ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v")
@@ -58,7 +58,7 @@ def fit_logs(
     spans=None,
     label: str = "fit",
     with_uncertainty: bool = True,
-    stderr_method: str = "hessian",
+    stderr_method: str = STDERR_METHODS[0],
 ) -> FitResult:
     """Fit `free` (plus the internal parameters of `effects`) to one or more logs,
     shared across logs; `p0` is derived per log, with its rest offset
@@ -152,6 +152,6 @@ def params_document(result: FitResult) -> dict:
         "revived": result.start.get("revived"),
         "second_path": result.second_path,
         # how `stderr` was taken (`identification.uncertainty`'s method)
-        "stderr_method": result.stderr_method if unc else None,
+        "stderr_method": result.stderr_method,
     }
     return doc

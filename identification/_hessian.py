@@ -27,14 +27,14 @@ _jitted_columns = eqx.filter_jit(_columns)
 STEP = 1e-4  # in the fit's coordinates (log for most parameters, scaled nuisances)
 
 
-def second_order_term(problem: Problem, y, step: float = STEP) -> np.ndarray:
+def second_order_term(problem: Problem, y, residual=None, step: float = STEP) -> np.ndarray:
     """T (P, P), P = F + W N, over `y = (z, nu)` in the order of
-    `concatenate([z, nu.ravel()])` (the nuisances window by window)."""
+    `concatenate([z, nu.ravel()])` (the nuisances window by window);
+    `residual`: `residuals(y, problem)` where the caller has it (every row)."""
     z, nu = y
     F = z.shape[0]
     W, N = nu.shape
-    r, _, _ = _jitted_columns(y, problem)
-    r = np.asarray(r)
+    r = np.asarray(_jitted_columns(y, problem)[0] if residual is None else residual)
     n_data = int(problem.weight.size)
     rw = r[:n_data].reshape(W, -1)  # window w's data rows
 

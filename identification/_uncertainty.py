@@ -106,21 +106,28 @@ def channel_meat(A: np.ndarray, r: np.ndarray, channel: np.ndarray, taus, dof_ra
 STDERR_METHODS = ("hessian", "cluster", "gn", "channels")
 
 
-def _exact_bread(problem, y, info, active, blind) -> np.ndarray:
-    """The inverse of the exact Hessian `A^T A + T` (`_hessian`) over the columns
-    of `info` (the active, seen parameters, then the nuisances), its eigenvalues
-    taken by magnitude: a fit stopped short of its optimum can sit where the sum
-    of squares bends down along some direction, and there a negative curvature
-    bounds a parameter no less than a positive one (not proven better)."""
-    T = second_order_term(problem, y)
+def _inverse(M: np.ndarray, by_magnitude: bool = False) -> np.ndarray:
+    """The pseudo-inverse of the symmetric `M` over its eigenvalues above 1e-14
+    of the largest; with `by_magnitude`, of their magnitudes."""
+    evals, evecs = np.linalg.eigh(M)
+    if by_magnitude:
+        evals = np.abs(evals)
+    keep = evals > evals.max() * 1e-14
+    return (evecs[:, keep] / evals[keep]) @ evecs[:, keep].T
+
+
+def _exact_bread(problem, y, residual, info, active, blind) -> np.ndarray:
+    """The inverse of the exact Hessian `A^T A + T` (`_hessian`; `residual` every
+    row of `residuals` at `y`) over the columns of `info` (the active, seen
+    parameters, then the nuisances), its eigenvalues taken by magnitude: a fit
+    stopped short of its optimum can sit where the sum of squares bends down
+    along some direction, and there a negative curvature bounds a parameter no
+    less than a positive one (not proven better)."""
+    T = second_order_term(problem, y, residual)
     F = len(problem.free)
     glob = np.flatnonzero(active)[~blind]
     idx = np.concatenate([glob, np.arange(F, T.shape[0])])
-    H = info + T[np.ix_(idx, idx)]
-    evals, evecs = np.linalg.eigh(H)
-    mag = np.abs(evals)
-    keep = mag > mag.max() * 1e-14
-    return (evecs[:, keep] / mag[keep]) @ evecs[:, keep].T
+    return _inverse(info + T[np.ix_(idx, idx)], by_magnitude=True)
 
 
 def uncertainty(
@@ -144,7 +151,8 @@ def uncertainty_at(
     check_columns(problem)
     jac = jacobian(y, problem)
     n_data = int(np.prod(problem.weight.shape))
-    r = np.asarray(residuals(y, problem))[:n_data]  # the data, without ridge residuals
+    r_all = np.asarray(residuals(y, problem))
+    r = r_all[:n_data]  # the data, without ridge residuals
     Jz = np.asarray(jac[0])[:n_data]
     Jn = np.asarray(jac[1])[:n_data].reshape(r.size, -1)
     active = np.asarray(problem.mask) > 0
@@ -167,16 +175,14 @@ def uncertainty_at(
     seen_taus = [t for t in taus if t is not None]
     tau = float(np.mean(seen_taus)) if seen_taus else 1.0  # the mean over channels
     info = A.T @ A
-    evals, evecs = np.linalg.eigh(info)
-    keep = evals > evals.max() * 1e-14
-    inv = (evecs[:, keep] / evals[keep]) @ evecs[:, keep].T
+    inv = _inverse(info)
     if method in ("cluster", "hessian"):
         # Cluster-robust (sandwich) covariance with the windows as clusters: it
         # holds for any correlation of the residuals inside a window.
         W = problem.weight.shape[0]
         G = np.einsum("wkp,wk->wp", A.reshape(W, -1, A.shape[1]), r.reshape(W, -1))
         meat = G.T @ G * (W / max(W - 1, 1)) * ((n - 1) / dof)
-        bread = inv if method == "cluster" else _exact_bread(problem, y, info, active, blind)
+        bread = inv if method == "cluster" else _exact_bread(problem, y, r_all, info, active, blind)
         cov = (bread @ meat @ bread)[:n_glob, :n_glob]
     elif method == "gn":
         cov = s2 * tau * inv[:n_glob, :n_glob]

@@ -88,7 +88,8 @@ def test_the_hessian_methods_bread_is_the_inverse_over_the_active_columns(shooti
     idx = np.concatenate([np.delete(np.arange(F), held), np.arange(F, reference.shape[0])])
     GN = _gauss_newton(prob, (z, nu))[np.ix_(idx, idx)]
     active = mask > 0
-    bread = _exact_bread(prob, (z, nu), GN, active, np.zeros(F - 1, bool))
+    r = np.asarray(residuals((z, nu), prob))
+    bread = _exact_bread(prob, (z, nu), r, GN, active, np.zeros(F - 1, bool))
     ev, V = np.linalg.eigh(reference[np.ix_(idx, idx)])
     want = (V / np.abs(ev)) @ V.T
     np.testing.assert_allclose(bread, want, rtol=1e-3, atol=1e-3 * np.max(np.abs(want)))
