@@ -19,7 +19,6 @@ within 2 of max(cluster, basin). Synthetic rigs (tsa_jax.synth), not real ones.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -34,8 +33,10 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
 from fit_profile import held_rise, pooled_error, sum_of_squares  # noqa: E402
+from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
+from identification._fitlogs import FIT_SUBSTEPS  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
 
@@ -70,7 +71,12 @@ def main(argv=None):
         default="-8,-4,-2,2,4,8",
         help="k_s offsets in its gn errors, comma-separated (--offsets=-8,8 when the first is negative)",
     )
-    p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=FIT_SUBSTEPS,
+        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
+    )
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_basin.json")
     args = p.parse_args(argv)
@@ -110,9 +116,7 @@ def main(argv=None):
         f"{result['within_2se_basin']}/{len(rows)}; basin / cluster median {result['median_basin_over_cluster']:.2f}; "
         f"a better optimum among the held fits on {result['rigs_with_better_optima_nearby']}"
     )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_json(args.output, result)
     return 0
 
 

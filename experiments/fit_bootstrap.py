@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -41,11 +40,12 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
+from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
 from identification._data import LogData  # noqa: E402
 from identification._fit import FitOptions, FitResult, fit, simulate_windows  # noqa: E402
-from identification._fitlogs import models_for, start_values  # noqa: E402
+from identification._fitlogs import FIT_SUBSTEPS, models_for, start_values  # noqa: E402
 from identification._tsa import rest_state  # noqa: E402
 from tsa_jax.sensors import Channel  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
@@ -215,7 +215,12 @@ def main(argv=None) -> int:
     p.add_argument("--draws", type=int, default=8, help=f"bootstrap draws per rig and mode (at least {MIN_DRAWS})")
     p.add_argument("--modes", default="optimum,nominal", help="refit modes, comma-separated (optimum, nominal)")
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=FIT_SUBSTEPS,
+        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
+    )
     p.add_argument("--x-phase", default="random", type=scenarios.x_phase_option, help="as fit_calibration.py's")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_bootstrap.json")
     args = p.parse_args(argv)
@@ -256,9 +261,7 @@ def main(argv=None) -> int:
         "note": "effect-free synthetic rigs (tsa_jax.synth, experiments/scenarios.py); coverage: the truth within "
         "two errors (the cluster sandwich on Gauss-Newton's curvature, and each mode's bootstrap root mean square)",
     }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_json(args.output, result)
     return 0
 
 

@@ -3,7 +3,7 @@ or single fits of many random rigs.
 
     python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--x-phase random]
         [--methods cluster,gn,channels] [-o PATH]
-    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 10] [--x-phase random]
+    python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 20] [--x-phase random]
         [--methods hessian,cluster] [--max-steps 40] [--tol 1e-4] [-o PATH]
 
 Noise seeds: the same rig, excitation and start (30 % off the truth); only the
@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -48,8 +47,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
+from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
+from identification._fitlogs import FIT_SUBSTEPS  # noqa: E402
 from tsa_jax import RigConfig  # noqa: E402
 from tsa_jax.synth import SynthConfig, generate  # noqa: E402
 
@@ -219,7 +220,12 @@ def main(argv=None):
     p.add_argument("--random-rigs", type=int, help="instead: this many random effect-free rigs, one fit each")
     p.add_argument("--seed0", type=int, default=8000, help="with --random-rigs: the first rig's seed")
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=FIT_SUBSTEPS,
+        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
+    )
     defaults = I.FitOptions()
     p.add_argument(
         "--max-steps",
@@ -249,9 +255,7 @@ def main(argv=None):
     if args.seeds < 2 or args.substeps < 1 or args.max_steps < 1 or not args.tol > 0:
         p.error("--seeds must be at least 2, --substeps and --max-steps positive, --tol above 0")
     result = random_rigs(args) if args.random_rigs else noise_seeds(args)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_json(args.output, result)
     return 0
 
 

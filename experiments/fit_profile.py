@@ -1,7 +1,7 @@
 """The fit's sum of squares along one parameter, against the quadratic its
 standard error implies.
 
-    python experiments/fit_profile.py [--rig-seed 8001] [--param k_s] [--offsets=-10,-5,0,5] [--substeps 10] [-o PATH]
+    python experiments/fit_profile.py [--rig-seed 8001] [--param k_s] [--offsets=-10,-5,0,5] [--substeps 20] [-o PATH]
 
 One effect-free random rig of the blind benchmark's kind (experiments/scenarios.py,
 as `fit_calibration.py --random-rigs` draws them). The log is fitted with every
@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -38,9 +37,11 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import scenarios  # noqa: E402
+from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
 from identification._fit import residuals  # noqa: E402
+from identification._fitlogs import FIT_SUBSTEPS  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
 
@@ -84,7 +85,12 @@ def main(argv=None):
         help="percent of the truth, comma-separated (--offsets=-10,0 when the first is negative)",
     )
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument("--substeps", type=int, default=10, help="the fit's integration substeps (the fit command's 10)")
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=FIT_SUBSTEPS,
+        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
+    )
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_profile.json")
     args = p.parse_args(argv)
     if args.param not in I.BASELINE_FREE:
@@ -143,9 +149,7 @@ def main(argv=None):
         "wall_s": time.perf_counter() - t0,
         "note": "effect-free synthetic rig (tsa_jax.synth); start weights kept, tolerances 1e-10",
     }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_json(args.output, result)
     return 0
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tsa_jax._cli import Parser
 
+from ._fitlogs import FIT_SUBSTEPS
 from ._runtime import configure_jax
 from ._uncertainty import STDERR_METHODS
 
@@ -30,12 +31,14 @@ def parser() -> Parser:
     f.add_argument("--free", help="comma-separated parameters to fit (default: the baseline but p0)")
     f.add_argument("--effects", default="", help="comma-separated catalogue effects to include and fit")
     f.add_argument("--window", type=float, default=2.0, help="multiple-shooting window [s] (default 2)")
-    # 10 (1 ms at 100 Hz), not the library's 5: on 24 random rigs the whole-log
-    # fit's J, r and k_s then lay within 2 standard errors of the truth on 14
-    # rather than 8, k_s a median 1.2 % off rather than 2.3 % (fit_calibration.py
-    # --random-rigs); the diagnosis keeps 5 (blind run 35 at 10: the same
-    # decisions, 38 % slower, no better covered)
-    f.add_argument("--substeps", type=int, default=10, help="integration substeps per sample (default 10)")
+    # FIT_SUBSTEPS (why 20: _fitlogs), not the library's 5; the diagnosis keeps 5
+    # (blind run 35 at 10: the same decisions, 38 % slower)
+    f.add_argument(
+        "--substeps",
+        type=int,
+        default=FIT_SUBSTEPS,
+        help=f"integration substeps per sample (default {FIT_SUBSTEPS})",
+    )
     f.add_argument(
         "--one-start",
         action="store_true",
@@ -65,7 +68,11 @@ def parser() -> Parser:
     s.add_argument("log", type=Path, metavar="LOG.csv")
     s.add_argument("--params", required=True, type=Path, help="params.json (tsa-params/1)")
     s.add_argument("-o", "--output", required=True, type=Path, help="pred.csv to write")
-    s.add_argument("--substeps", type=int, default=10, help="integration substeps per sample (default 10)")
+    s.add_argument(
+        "--substeps",
+        type=int,
+        help=f"integration substeps per sample (default: the params file's fit.substeps, else {FIT_SUBSTEPS})",
+    )
 
     d = sub.add_parser(
         "diagnose",
@@ -168,6 +175,8 @@ def fitted_rest_offset(doc: dict, log_path: Path) -> float | None:
 
 
 def _simulate(args) -> int:
+    import numpy as np
+
     from tsa_jax.logs import read_log, write_log
     from tsa_jax.paramsfile import read_params
 
@@ -175,6 +184,10 @@ def _simulate(args) -> int:
 
     doc = read_params(args.params)
     log = read_log(args.log)
+    if args.substeps is None:  # the discretisation the parameters were fitted under
+        args.substeps = (doc.get("fit") or {}).get("substeps") or FIT_SUBSTEPS
+        if not isinstance(args.substeps, int):
+            raise ValueError(f"{args.params}: fit.substeps {args.substeps!r} is not a whole number")
     if args.substeps < 1:
         raise ValueError("--substeps must be positive")
     values = dict(doc["values"])
@@ -185,6 +198,15 @@ def _simulate(args) -> int:
         values["x_zero"] = x_zero
         print(f"rest offset x_zero {x_zero:.3g} m from the fit of this log")
     pred = replay(values, log, args.substeps)
+    # a stiff string integrated in too few substeps blows up: say so, rather
+    # than write a log that no reader takes
+    bad = ~np.isfinite(np.stack([pred.theta, pred.i, pred.x, pred.f]))
+    if bad.any():
+        k = int(np.flatnonzero(bad.any(axis=0))[0])
+        raise ValueError(
+            f"the replay diverged at t = {log.t[k]:.2f} s (sample {k + 1}) at {args.substeps} substeps per sample: "
+            "give more (--substeps)"
+        )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     write_log(args.output, pred)
     print(f"wrote {args.output} ({len(pred)} samples)")

@@ -23,6 +23,14 @@ from ._uncertainty import STDERR_METHODS, uncertainty
 from ._unhidden import unhidden
 
 BASELINE_FREE = ("R", "L_a", "K_t", "K_b", "J", "b", "r", "k_s", "c_s", "f_c", "c_v")
+# The fit command's integration substeps per sample (0.5 ms at 100 Hz), and
+# `replay`'s; the library's `FitOptions` and the diagnosis keep 5. The string's
+# axial mode lies at 34-99 Hz on the benchmark's rigs, and on 24 random rigs
+# (encoder grid drawn) J, r and k_s lay within 2 standard errors of the truth on
+# 19, 19, 19 at 20 against 14, 12, 14 at 10; on four logs of rig 8001 k_s moved
+# 0.25-1.05 points from 10 to 40 and at most 0.26 from 20 to 40
+# (fit_calibration.py --random-rigs, fit_substeps.py; BLIND_RUNS.md, session 34).
+FIT_SUBSTEPS = 20
 
 
 def start_values(logs: list[Log], start: dict | None = None) -> dict[str, float]:
@@ -142,6 +150,7 @@ def params_document(result: FitResult) -> dict:
         "converged": result.converged,
         "wall_s": result.wall_s,
         "windows": int(result.windows.count),
+        "substeps": int(result.problem.substeps),
         "window_samples": int(result.windows.length),
         "per_log": [{"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)],
         "noise_std": [dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma],

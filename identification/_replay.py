@@ -10,10 +10,11 @@ import numpy as np
 import tsa_jax as T
 from tsa_jax.logs import Log
 
+from ._fitlogs import FIT_SUBSTEPS
 from ._tsa import TSAFitModel
 
 
-def replay(values: dict[str, float], log: Log, substeps: int = 10) -> Log:
+def replay(values: dict[str, float], log: Log, substeps: int = FIT_SUBSTEPS) -> Log:
     """The log with its measured channels replaced by the model's prediction from
     the first sample's estimated state under the logged input (open loop). `p0`
     is derived from this log's rest state, as in fitting."""

@@ -40,6 +40,8 @@ from tsa_jax.synth import SynthConfig, generate
 from tsa_jax.synth._hidden import CableDrag, StickySpot
 
 # One worker runs them all, so the compiled diagnosis is reused (see Makefile: --dist loadgroup).
+# Not split: a diagnosis keeps both cores busy (it compiles ahead beside its fits), and
+# with these tests in three groups the suite took 1184 s against 755 s (2026-12-22).
 pytestmark = pytest.mark.xdist_group("diagnose")
 RIG = RigConfig(spring_k_n_per_m=600.0, spring_free_x_m=-0.01)
 DURATION = 30.0

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from identification.__main__ import main
+from identification._fitlogs import FIT_SUBSTEPS
 from tsa_jax import logs
 from tsa_jax._cli import run
 from tsa_jax.synth import SynthConfig, generate
@@ -52,6 +53,7 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert doc["params"]["R"] == pytest.approx(truth["R"], rel=0.02)
     assert doc["stderr"]["L_a"] is None
     assert doc["fit"]["stderr_method"] == "hessian"
+    assert doc["fit"]["substeps"] == FIT_SUBSTEPS == 20
     assert sorted(p.name for p in plots.iterdir()) == [
         "fit_channels.png",
         "fit_params.png",
@@ -88,6 +90,31 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert main(["simulate", "--params", str(out), str(other), "-o", str(tmp_path / "p2.csv")]) == 0
     assert "rest offset" not in capsys.readouterr().out
     np.testing.assert_allclose(logs.read_log(tmp_path / "p2.csv").x, without.x, rtol=0, atol=1e-12)
+    # replayed at the substeps the file says it was fitted at, unless told others
+    coarse = tmp_path / "coarse.json"
+    coarse.write_text(json.dumps({**doc, "fit": {**doc["fit"], "substeps": 5}}))
+    assert main(["simulate", "--params", str(coarse), str(other), "-o", str(tmp_path / "p3.csv")]) == 0
+    at_five = replay(read_params(out)["values"], m, 5)
+    np.testing.assert_allclose(logs.read_log(tmp_path / "p3.csv").x, at_five.x, rtol=0, atol=1e-12)
+    assert np.max(np.abs(at_five.x - without.x)) > 1e-9
+    # ... and in 2 this string's replay blows up: one line, no log written
+    _one_line_error(
+        capsys,
+        ["simulate", "--params", str(out), str(other), "-o", str(tmp_path / "p5.csv"), "--substeps", "2"],
+        "identification simulate: the replay diverged at t = ",
+        "at 2 substeps per sample: give more (--substeps)",
+    )
+    assert not (tmp_path / "p5.csv").exists()
+    coarse.write_text(json.dumps({**doc, "fit": {**doc["fit"], "substeps": "5"}}))
+    _one_line_error(
+        capsys,
+        ["simulate", "--params", str(coarse), str(other), "-o", str(tmp_path / "p6.csv")],
+        "coarse.json: fit.substeps '5' is not a whole number",
+    )
+    assert (
+        main(["simulate", "--params", str(coarse), str(other), "-o", str(tmp_path / "p4.csv"), "--substeps", "20"]) == 0
+    )
+    np.testing.assert_allclose(logs.read_log(tmp_path / "p4.csv").x, without.x, rtol=0, atol=1e-12)
 
 
 def test_fit_descends_from_both_starts_unless_told_one(short_log, tmp_path):
