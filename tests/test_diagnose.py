@@ -43,11 +43,11 @@ from tsa_jax.synth._hidden import CableDrag, StickySpot
 # Not split: a diagnosis keeps both cores busy (it compiles ahead beside its fits), and
 # with these tests in three groups the suite took 1184 s against 755 s (2026-12-22).
 pytestmark = pytest.mark.xdist_group("diagnose")
-# `make test-all` only: the fast set's time is this group's, and these took 59, 42
-# and 41 s of its 740 s (2026-12-22, when a clean run took 965 s of the 15-minute
-# budget). Cheaper tests keep part of what they pin: the fit's own hidden optimum
-# (test_identification.py), forward selection and the pair's refits (below).
-SLOW_IN_SUITE = pytest.mark.slow
+# Three tests are marked slow (`make test-all` only): the fast set's time is this
+# group's, and they took 59, 42 and 41 s of its 740 s (2026-12-22, when a clean run
+# took 965 s of the 15-minute budget). Cheaper tests keep part of what they pin: the
+# fit's own hidden optimum (test_identification.py), forward selection and the
+# pair's refits (below).
 RIG = RigConfig(spring_k_n_per_m=600.0, spring_free_x_m=-0.01)
 DURATION = 30.0
 CASES = {
@@ -188,7 +188,7 @@ def test_a_third_screened_candidate_is_refitted_and_can_be_named_first():
     assert r["margin"] == pytest.approx(1 - first["val_loss"] / r["val_loss"], rel=1e-12) and r["told_apart"]
 
 
-@SLOW_IN_SUITE
+@pytest.mark.slow
 def test_a_baseline_optimum_the_window_corrections_hide_is_fitted_again(monkeypatch):
     """A motor-Coulomb case (20 mN m, seed 19: `test_identification.py`'s),
     its baseline descended from the start that explains the data better alone
@@ -925,7 +925,7 @@ def _diagnosed_spying_refits(
     return diagnose_log(log, "pair.csv", progress=False, allow_correction=False), refits
 
 
-@SLOW_IN_SUITE
+@pytest.mark.slow
 def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_part(monkeypatch):
     """pair_benchmark.py's miss (its case 10, entropy
     146107431508383259283489336636900427148): strand friction beside a 39 mA
@@ -964,7 +964,7 @@ def test_a_second_effect_is_refitted_from_its_own_fit_where_the_first_took_its_p
     assert final["f_c"] == pytest.approx(values["f_c"], rel=0.05)
 
 
-@SLOW_IN_SUITE
+@pytest.mark.slow
 def test_a_first_effect_that_stood_in_for_another_is_replaced_beside_the_second(monkeypatch):
     """probe_refit_reweight_pair_run1.json's case 5 (pair_benchmark.py, entropy
     146107431508383259283489336636900427148): 1.41e-3 /rev of radius growth
