@@ -175,9 +175,7 @@ def fitted_rest_offset(doc: dict, log_path: Path) -> float | None:
 
 
 def _simulate(args) -> int:
-    import numpy as np
-
-    from tsa_jax.logs import read_log, write_log
+    from tsa_jax.logs import NonFiniteError, read_log, write_log
     from tsa_jax.paramsfile import read_params
 
     from ._replay import replay
@@ -198,17 +196,14 @@ def _simulate(args) -> int:
         values["x_zero"] = x_zero
         print(f"rest offset x_zero {x_zero:.3g} m from the fit of this log")
     pred = replay(values, log, args.substeps)
-    # a stiff string integrated in too few substeps blows up: say so, rather
-    # than write a log that no reader takes
-    bad = ~np.isfinite(np.stack([pred.theta, pred.i, pred.x, pred.f]))
-    if bad.any():
-        k = int(np.flatnonzero(bad.any(axis=0))[0])
-        raise ValueError(
-            f"the replay diverged at t = {log.t[k]:.2f} s (sample {k + 1}) at {args.substeps} substeps per sample: "
-            "give more (--substeps)"
-        )
     args.output.parent.mkdir(parents=True, exist_ok=True)
-    write_log(args.output, pred)
+    try:
+        write_log(args.output, pred)
+    except NonFiniteError as e:  # the input's columns are the log's: a stiff string in too few substeps
+        raise ValueError(
+            f"the replay diverged at t = {log.t[e.row - 1]:.2f} s (sample {e.row}) at {args.substeps} substeps "
+            "per sample: give more (--substeps)"
+        ) from None
     print(f"wrote {args.output} ({len(pred)} samples)")
     return 0
 

@@ -172,6 +172,12 @@ def test_round_trip_is_exact(tmp_path):
         np.testing.assert_array_equal(getattr(back, k), getattr(log, k))
     np.testing.assert_array_equal(back.extra["loop_us"], log.extra["loop_us"])
     assert back.meta == meta
+    # a log `read_log` would refuse is not written (a simulation that diverged)
+    log.x[7] = np.nan
+    with pytest.raises(L.NonFiniteError) as err:
+        L.write_log(tmp_path / "nan.csv", log)
+    assert (err.value.row, err.value.column) == (8, "x_m")
+    assert not (tmp_path / "nan.csv").exists() and not (tmp_path / "nan.json").exists()
 
 
 def test_log_writer_streams_a_readable_log(tmp_path):

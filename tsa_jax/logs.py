@@ -401,9 +401,12 @@ def read_mat(path, mapping: Mapping[str, str], meta: LogMeta | Mapping | str | o
 
 
 def write_log(path, log: Log) -> Path:
-    """Write `log` as CSV (shortest round-trip float text) plus its sidecar."""
+    """Write `log` as CSV (shortest round-trip float text) plus its sidecar;
+    raise `read_log`'s `LogError` for a log it would refuse (a simulation that
+    diverged: NaNs), writing nothing."""
     path = Path(path)
     cols = log.columns()
+    check_arrays(path, {c: a for c, a in cols.items() if c in REQUIRED + OPTIONAL}, log.meta)
     names = list(cols)
     n = len(log)
     with open(path, "w", newline="") as fh:
