@@ -36,7 +36,6 @@ from fit_profile import held_rise, pooled_error, sum_of_squares  # noqa: E402
 from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
-from identification._fitlogs import FIT_SUBSTEPS  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
 
@@ -71,12 +70,7 @@ def main(argv=None):
         default="-8,-4,-2,2,4,8",
         help="k_s offsets in its gn errors, comma-separated (--offsets=-8,8 when the first is negative)",
     )
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=FIT_SUBSTEPS,
-        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
-    )
+    scenarios.add_substeps_option(p)
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_basin.json")
     args = p.parse_args(argv)

@@ -45,7 +45,7 @@ from written import write_json  # noqa: E402
 import identification as I  # noqa: E402
 from identification._data import LogData  # noqa: E402
 from identification._fit import FitOptions, FitResult, fit, simulate_windows  # noqa: E402
-from identification._fitlogs import FIT_SUBSTEPS, models_for, start_values  # noqa: E402
+from identification._fitlogs import models_for, start_values  # noqa: E402
 from identification._tsa import rest_state  # noqa: E402
 from tsa_jax.sensors import Channel  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
@@ -215,12 +215,7 @@ def main(argv=None) -> int:
     p.add_argument("--draws", type=int, default=8, help=f"bootstrap draws per rig and mode (at least {MIN_DRAWS})")
     p.add_argument("--modes", default="optimum,nominal", help="refit modes, comma-separated (optimum, nominal)")
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=FIT_SUBSTEPS,
-        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
-    )
+    scenarios.add_substeps_option(p)
     p.add_argument("--x-phase", default="random", type=scenarios.x_phase_option, help="as fit_calibration.py's")
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_bootstrap.json")
     args = p.parse_args(argv)

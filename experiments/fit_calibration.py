@@ -50,7 +50,6 @@ import scenarios  # noqa: E402
 from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
-from identification._fitlogs import FIT_SUBSTEPS  # noqa: E402
 from tsa_jax import RigConfig  # noqa: E402
 from tsa_jax.synth import SynthConfig, generate  # noqa: E402
 
@@ -220,12 +219,7 @@ def main(argv=None):
     p.add_argument("--random-rigs", type=int, help="instead: this many random effect-free rigs, one fit each")
     p.add_argument("--seed0", type=int, default=8000, help="with --random-rigs: the first rig's seed")
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=FIT_SUBSTEPS,
-        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
-    )
+    scenarios.add_substeps_option(p)
     defaults = I.FitOptions()
     p.add_argument(
         "--max-steps",

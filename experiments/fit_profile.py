@@ -41,7 +41,6 @@ from written import write_json  # noqa: E402
 
 import identification as I  # noqa: E402
 from identification._fit import residuals  # noqa: E402
-from identification._fitlogs import FIT_SUBSTEPS  # noqa: E402
 from tsa_jax.synth import generate  # noqa: E402
 
 
@@ -85,12 +84,7 @@ def main(argv=None):
         help="percent of the truth, comma-separated (--offsets=-10,0 when the first is negative)",
     )
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=FIT_SUBSTEPS,
-        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
-    )
+    scenarios.add_substeps_option(p)
     p.add_argument("-o", "--output", type=Path, default=Path(__file__).parent / "results" / "fit_profile.json")
     args = p.parse_args(argv)
     if args.param not in I.BASELINE_FREE:

@@ -53,6 +53,19 @@ def effect_free(seed: int, duration: float = 60.0, x_phase: float = 0.0) -> Synt
     return dataclasses.replace(config(rig, values, seed, duration), x_phase=x_phase)
 
 
+def add_substeps_option(p: argparse.ArgumentParser) -> None:
+    """`--substeps`, the fit's integration substeps per sample, by default the fit
+    command's (`FIT_SUBSTEPS`), for the scripts that fit as it does."""
+    from identification._fitlogs import FIT_SUBSTEPS
+
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=FIT_SUBSTEPS,
+        help=f"the fit's integration substeps (the fit command's {FIT_SUBSTEPS})",
+    )
+
+
 def x_phase_option(arg: str) -> str:
     """The `type` of an `--x-phase` option: `random`, or a number of quanta in
     [-0.5, 0.5] (the linear encoder's grid against the rest; the synthetic
