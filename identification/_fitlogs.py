@@ -75,7 +75,12 @@ def fit_logs(
     in `.second_path`). Adds `.uncertainty` (`stderr_method` as `uncertainty`'s
     `method`: by default the cluster sandwich on the exact Hessian, as the
     Gauss-Newton curvature overstates what the logs say of J, r and k_s) and
-    `.k_tau` (from the first log) to the result."""
+    `.k_tau` (from the first log) to the result. `options` defaults to
+    `DEFAULT_OPTIONS`, which integrates in 5 substeps per sample and descends
+    from the better scored start only; the fit command passes
+    `substeps=FIT_SUBSTEPS` (20) and `every_start=True`, and on rig 8001 its
+    k_s moved 2.5-3.4 points from these substeps' (`fit_substeps.py`), about
+    an error."""
     models, datas = models_for(logs, effects)
     values = start_values(logs, start)
     free = tuple(free) + tuple(n for e in effects for n in EFFECTS[e].internal if n not in free)
