@@ -1054,11 +1054,14 @@ def test_a_second_effect_whose_refit_leaves_the_pair_unphysical_is_not_accepted(
 
     monkeypatch.setattr(D, "_refit", pushing)
     report = diagnose_log(log, "pair.csv", progress=False, allow_correction=False)
-    # the true pair was refitted first (it screened best); at most REFIT_TOP
-    # pairs, and the first's other leaders from their own fits
-    assert pairs and set(pairs[0]) == set(truth) and len(pairs) <= REFIT_TOP + REFIT_LEADERS - 1, pairs
-    assert report["final"]["effects"] == [pairs[0][0]], report["summary"]
-    assert [f["effect"] for f in report["findings"] if f["accepted"]] == [pairs[0][0]]
+    # the true pair among the REFIT_TOP that screened best, refitted first
+    # (which of the two screens first moves with the machine's rounding: on
+    # an AVX-512 EPYC the strand friction's, 0.00172 against 0.00187); at
+    # most REFIT_TOP pairs, and the first's other leaders from their own fits
+    assert set(truth) in [set(p) for p in pairs[:REFIT_TOP]], pairs
+    assert len(pairs) <= REFIT_TOP + REFIT_LEADERS - 1, pairs
+    assert report["final"]["effects"] == ["asymmetric_friction"], report["summary"]
+    assert [f["effect"] for f in report["findings"] if f["accepted"]] == ["asymmetric_friction"]
 
 
 def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(monkeypatch, tmp_path):
