@@ -165,13 +165,18 @@ def _print_table(result) -> None:
     )
 
 
-def fitted_rest_offset(doc: dict, log_path: Path) -> float | None:
-    """The rest offset `x_zero` [m] that `doc` (a params.json) fitted to the log
-    at `log_path`, from its `fit.per_log`; None if it was not fitted to that log."""
-    for entry in (doc.get("fit") or {}).get("per_log") or []:
-        if entry.get("log") and entry.get("x_zero") is not None and Path(entry["log"]).resolve() == log_path.resolve():
-            return float(entry["x_zero"])
-    return None
+def fitted_rest_offset(doc: dict, log, log_path: Path) -> float | None:
+    """The rest offset `x_zero` [m] that `doc` (a params.json) fitted to `log`
+    (read from `log_path`), from its `fit.per_log`: the entry with the log's
+    fingerprint (the same samples, wherever the file now is), else, for a file
+    written before fingerprints, the entry with its path. None if that log was
+    not fitted."""
+    entries = [e for e in (doc.get("fit") or {}).get("per_log") or [] if e.get("x_zero") is not None]
+    if any(e.get("fingerprint") for e in entries):
+        match = [e for e in entries if e.get("fingerprint") == log.fingerprint()]
+    else:
+        match = [e for e in entries if e.get("log") and Path(e["log"]).resolve() == log_path.resolve()]
+    return float(match[0]["x_zero"]) if match else None
 
 
 def _simulate(args) -> int:
@@ -189,12 +194,14 @@ def _simulate(args) -> int:
     if args.substeps < 1:
         raise ValueError("--substeps must be positive")
     values = dict(doc["values"])
-    x_zero = fitted_rest_offset(doc, args.log)
+    x_zero = fitted_rest_offset(doc, log, args.log)
     if x_zero is not None:
         # the log this params.json was fitted to: its reading at rest was off by
         # the fitted rest offset, which p0 (derived from that reading) needs back
         values["x_zero"] = x_zero
         print(f"rest offset x_zero {x_zero:.3g} m from the fit of this log")
+    elif (doc.get("fit") or {}).get("per_log"):
+        print(f"{args.log} is not a log these parameters were fitted to: its x reading at rest is taken as true")
     pred = replay(values, log, args.substeps)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     try:

@@ -157,7 +157,11 @@ def params_document(result: FitResult) -> dict:
         "windows": int(result.windows.count),
         "substeps": int(result.problem.substeps),
         "window_samples": int(result.windows.length),
-        "per_log": [{"log": str(getattr(l, "path", "")), **pl} for l, pl in zip(logs, result.per_log, strict=False)],
+        # `fingerprint`: how `simulate` knows the log again, wherever it has moved
+        "per_log": [
+            {"log": str(getattr(l, "path", "")), "fingerprint": l.fingerprint(), **pl}
+            for l, pl in zip(logs, result.per_log, strict=False)
+        ],
         "noise_std": [dict(zip(("theta_rad", "i_A", "x_m", "f_N"), map(float, s), strict=True)) for s in result.sigma],
         "start": result.start.get("chosen"),
         # each start's likelihood per sample, noise levels profiled out (null: one start descended)

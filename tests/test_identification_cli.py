@@ -83,20 +83,42 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert x_zero != 0.0
     assert p.x[0] - without.x[0] == pytest.approx(x_zero, rel=1e-6)
     np.testing.assert_allclose(p.x - without.x, x_zero, rtol=0.2)
-    # another log (not the one fitted): no offset
+    # the fitted log moved and renamed: known by its samples, offset put back
+    (tmp_path / "moved").mkdir()
+    moved = tmp_path / "moved" / "renamed.csv"
+    moved.write_text(short_log.read_text())
+    moved.with_suffix(".json").write_text(short_log.with_suffix(".json").read_text())
+    assert main(["simulate", "--params", str(out), str(moved), "-o", str(tmp_path / "pm.csv")]) == 0
+    assert f"rest offset x_zero {x_zero:.3g} m" in capsys.readouterr().out
+    np.testing.assert_array_equal(logs.read_log(tmp_path / "pm.csv").x, p.x)
+    # another log (one force sample differs from the fitted one's): no offset, and said
     other = tmp_path / "other.csv"
-    other.write_text(short_log.read_text())
+    lines = short_log.read_text().splitlines(keepends=True)
+    head = lines[0].rstrip("\n").split(",")
+    cells = lines[5].rstrip("\n").split(",")
+    cells[head.index("f_N")] = repr(float(cells[head.index("f_N")]) + 1e-3)
+    other.write_text("".join([*lines[:5], ",".join(cells) + "\n", *lines[6:]]))
     other.with_suffix(".json").write_text(short_log.with_suffix(".json").read_text())
     assert main(["simulate", "--params", str(out), str(other), "-o", str(tmp_path / "p2.csv")]) == 0
-    assert "rest offset" not in capsys.readouterr().out
-    np.testing.assert_allclose(logs.read_log(tmp_path / "p2.csv").x, without.x, rtol=0, atol=1e-12)
+    said = capsys.readouterr().out
+    assert "rest offset" not in said and "not a log these parameters were fitted to" in said
+    unshifted = replay(read_params(out)["values"], logs.read_log(other))
+    np.testing.assert_allclose(logs.read_log(tmp_path / "p2.csv").x, unshifted.x, rtol=0, atol=1e-12)
+    # a params.json from before fingerprints: matched by the path it names
+    legacy = tmp_path / "legacy.json"
+    per_log = [{k: v for k, v in e.items() if k != "fingerprint"} for e in doc["fit"]["per_log"]]
+    legacy.write_text(json.dumps({**doc, "fit": {**doc["fit"], "per_log": per_log}}))
+    assert main(["simulate", "--params", str(legacy), str(short_log), "-o", str(tmp_path / "pl.csv")]) == 0
+    assert main(["simulate", "--params", str(legacy), str(moved), "-o", str(tmp_path / "pl2.csv")]) == 0
+    said = capsys.readouterr().out
+    assert said.count(f"rest offset x_zero {x_zero:.3g} m") == 1 and "not a log these" in said
     # replayed at the substeps the file says it was fitted at, unless told others
     coarse = tmp_path / "coarse.json"
     coarse.write_text(json.dumps({**doc, "fit": {**doc["fit"], "substeps": 5}}))
     assert main(["simulate", "--params", str(coarse), str(other), "-o", str(tmp_path / "p3.csv")]) == 0
-    at_five = replay(read_params(out)["values"], m, 5)
+    at_five = replay(read_params(out)["values"], logs.read_log(other), 5)
     np.testing.assert_allclose(logs.read_log(tmp_path / "p3.csv").x, at_five.x, rtol=0, atol=1e-12)
-    assert np.max(np.abs(at_five.x - without.x)) > 1e-9
+    assert np.max(np.abs(at_five.x - unshifted.x)) > 1e-9
     # ... and in 2 this string's replay blows up: one line, no log written
     _one_line_error(
         capsys,
@@ -114,7 +136,7 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert (
         main(["simulate", "--params", str(coarse), str(other), "-o", str(tmp_path / "p4.csv"), "--substeps", "20"]) == 0
     )
-    np.testing.assert_allclose(logs.read_log(tmp_path / "p4.csv").x, without.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(logs.read_log(tmp_path / "p4.csv").x, unshifted.x, rtol=0, atol=1e-12)
 
 
 def test_fit_descends_from_both_starts_unless_told_one(short_log, tmp_path):

@@ -1,5 +1,6 @@
 """tsa-log/1: round trips and one test per rejection class (file, row, column)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -178,6 +179,30 @@ def test_round_trip_is_exact(tmp_path):
         L.write_log(tmp_path / "nan.csv", log)
     assert (err.value.row, err.value.column) == (8, "x_m")
     assert not (tmp_path / "nan.csv").exists() and not (tmp_path / "nan.json").exists()
+
+
+def test_fingerprint_knows_the_samples_not_the_file(tmp_path):
+    rng = np.random.default_rng(3)
+    n = 40
+    cols = {k: rng.normal(size=n) for k in ("u", "i", "theta", "x", "f")}
+    log = L.Log(t=np.arange(n) * 0.01, meta=L.LogMeta(sample_rate_hz=100.0), **cols)
+    back = L.read_log(L.write_log(tmp_path / "first.csv", log))
+    # the same samples: another name and place, other metadata, extra columns
+    same = dataclasses.replace(
+        back,
+        path="elsewhere.csv",
+        meta=L.LogMeta(sample_rate_hz=100.0, notes="moved"),
+        x_ref=cols["x"],
+        extra={"k": cols["u"]},
+    )
+    assert log.fingerprint() == back.fingerprint() == same.fingerprint()
+    assert len(log.fingerprint()) == 64 and int(log.fingerprint(), 16) >= 0
+    # one sample one ulp off, two channels swapped, a window: another recording
+    nudged = dataclasses.replace(log, f=log.f.copy())
+    nudged.f[17] = np.nextafter(nudged.f[17], np.inf)
+    swapped = dataclasses.replace(log, x=log.f, f=log.x)
+    prints = {log.fingerprint(), nudged.fingerprint(), swapped.fingerprint(), log.window(0, n - 1).fingerprint()}
+    assert len(prints) == 4
 
 
 def test_log_writer_streams_a_readable_log(tmp_path):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -172,6 +173,15 @@ class Log:
             x_ref=cut(self.x_ref),
             extra={k: v[start:stop] for k, v in self.extra.items()},
         )
+
+    def fingerprint(self) -> str:
+        """SHA-256 (hex) of the required channels' samples as float64: the same
+        recording under any name, place or file format, and a different one on
+        any change of a sample."""
+        h = hashlib.sha256(b"tsa-log/1")
+        for name in REQUIRED:
+            h.update(np.ascontiguousarray(getattr(self, _FIELDS[name]), dtype="<f8").tobytes())
+        return h.hexdigest()
 
     def columns(self) -> dict[str, np.ndarray]:
         cols = {name: getattr(self, field) for name, field in _FIELDS.items()}
