@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from tsa_jax._cli import Parser
+from tsa_jax._cli import Parser, output_file, output_folder
 
 from ._fitlogs import FIT_SUBSTEPS
 from ._runtime import configure_jax
@@ -104,7 +104,7 @@ def _names(text: str | None, known, what: str) -> tuple[str, ...]:
 
 def _fit(args) -> int:
     import tsa_jax as T
-    from tsa_jax.logs import read_log
+    from tsa_jax.logs import read_log, sidecar_path
     from tsa_jax.paramsfile import read_params
 
     from ._fit import FitOptions
@@ -116,12 +116,14 @@ def _fit(args) -> int:
     start = read_params(args.start)["values"] if args.start else None
     if args.window <= 0 or args.substeps < 1:
         raise ValueError("--window and --substeps must be positive")
+    output_file(args.output, keep=[*args.logs, *map(sidecar_path, args.logs), args.start])
+    if args.plots:
+        output_folder(args.plots)
     options = FitOptions(
         window_s=args.window, substeps=args.substeps, progress=not args.quiet, every_start=not args.one_start
     )
     result = fit_logs(logs, free, start, effects, options, stderr_method=args.stderr_method)
     doc = params_document(result)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(doc, indent=2) + "\n")
     if args.plots:
         from ._plots import plot_fit
@@ -180,13 +182,14 @@ def fitted_rest_offset(doc: dict, log, log_path: Path) -> float | None:
 
 
 def _simulate(args) -> int:
-    from tsa_jax.logs import NonFiniteError, read_log, write_log
+    from tsa_jax.logs import NonFiniteError, read_log, sidecar_path, write_log
     from tsa_jax.paramsfile import read_params
 
     from ._replay import replay
 
     doc = read_params(args.params)
     log = read_log(args.log)
+    output_file(args.output, keep=[args.log, sidecar_path(args.log), args.params], log=True)
     if args.substeps is None:  # the discretisation the parameters were fitted under
         args.substeps = (doc.get("fit") or {}).get("substeps") or FIT_SUBSTEPS
         if not isinstance(args.substeps, int):
@@ -203,7 +206,6 @@ def _simulate(args) -> int:
     elif (doc.get("fit") or {}).get("per_log"):
         print(f"{args.log} is not a log these parameters were fitted to: its x reading at rest is taken as true")
     pred = replay(values, log, args.substeps)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
     try:
         write_log(args.output, pred)
     except NonFiniteError as e:  # the input's columns are the log's: a stiff string in too few substeps
@@ -216,7 +218,7 @@ def _simulate(args) -> int:
 
 
 def _diagnose(args) -> int:
-    from tsa_jax.logs import read_log
+    from tsa_jax.logs import read_log, sidecar_path
 
     from ._diagnose import diagnose_log
     from ._fit import DEFAULT_OPTIONS
@@ -226,11 +228,13 @@ def _diagnose(args) -> int:
         raise ValueError("--train must be between 0.2 and 0.9")
     if args.substeps < 1:
         raise ValueError("--substeps must be positive")
+    output_file(args.output, keep=[args.log, sidecar_path(args.log)])
+    if args.plots:
+        output_folder(args.plots)
     options = dataclasses.replace(DEFAULT_OPTIONS, substeps=args.substeps)
     report = diagnose_log(
         log, args.log, train_fraction=args.train, plots=args.plots, progress=not args.quiet, options=options
     )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2) + "\n")
     print(report["summary"])
     print(f"wrote {args.output}")
@@ -245,8 +249,10 @@ def main(argv=None) -> int:
 
     try:
         return {"fit": _fit, "simulate": _simulate, "diagnose": _diagnose}[args.command](args)
-    except (LogError, ParamsFileError, ValueError, KeyError) as e:
+    except (LogError, ParamsFileError, ValueError, KeyError, OSError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+        if isinstance(e, OSError) and e.strerror:  # a file it could not read, or write after all (disk full)
+            msg = f"{e.filename}: {e.strerror}" if e.filename else e.strerror
         print(f"identification {args.command}: {msg}".splitlines()[0], file=sys.stderr)
         return 2
 

@@ -311,6 +311,8 @@ def test_cli_controller_module_or_file(tmp_path):
         (["--trajectory", "sine:amp=0.01,period=4", "--duration", "-1"], "duration"),
         (["--trajectory", "sine:amp=0.01,period=4", "--rate", "5000"], "rate must be"),
         (["--trajectory", "sine:amp=0.01,period=4", "--theta-min-rev", "-2"], "twist limits"),
+        (["--trajectory", "sine:amp=0.01,period=4", "--log", "run.json"], "name it .csv"),
+        (["--trajectory", "sine:amp=0.01,period=4", "--log", "."], "is a folder, not a file"),
     ],
 )
 def test_cli_bad_input_with_test_double(tmp_path, extra, needle):

@@ -211,6 +211,39 @@ def test_unknown_option_values_exit_2(short_log, tmp_path, capsys):
     )
 
 
+def test_outputs_that_cannot_be_written_exit_2_before_any_work(short_log, tmp_path, capsys, monkeypatch):
+    import identification._diagnose as D
+    import identification._fitlogs as F
+    import identification._replay as R
+
+    def never(*a, **k):
+        raise AssertionError("the work began before the output was checked")
+
+    for module, name in ((F, "fit_logs"), (D, "diagnose_log"), (R, "replay")):
+        monkeypatch.setattr(module, name, never)
+    sidecar = short_log.with_suffix(".json")
+    inputs = {p: p.read_bytes() for p in (short_log, sidecar)}
+    (tmp_path / "a_file").write_text("x")
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"params": {"R": 9.7}}))
+    log, where = str(short_log), str(tmp_path)
+    for argv, needle in [
+        (["fit", log, "-o", str(sidecar)], "run.json: is one of this command's inputs"),
+        (["fit", log, "-o", where], "is a folder, not a file"),
+        (["fit", log, "-o", f"{where}/a_file/p.json"], "a_file is a file, not a folder"),
+        (["fit", log, "-o", f"{where}/p.json", "--plots", f"{where}/a_file"], "is not a folder"),
+        (["diagnose", log, "-o", str(sidecar)], "would overwrite it"),
+        (["diagnose", log, "-o", f"{where}/r.json", "--plots", f"{where}/a_file/plots"], "a_file is a file"),
+        (["simulate", "--params", str(params), log, "-o", log], "run.csv: is one of this command's inputs"),
+        (["simulate", "--params", str(params), log, "-o", f"{where}/pred.json"], "name it .csv"),
+        (["simulate", "--params", str(params), log, "-o", f"{where}/params.csv"], "sidecar"),
+        (["simulate", "--params", str(params), where, "-o", f"{where}/pred.csv"], "is a folder, not a log file"),
+    ]:
+        _one_line_error(capsys, argv, needle)
+    assert {p: p.read_bytes() for p in inputs} == inputs
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "params.json"]
+
+
 def test_compile_settings_are_added_only_where_unset_and_known():
     from identification._runtime import FUSION_EMITTERS_JAXLIB, FUSION_EMITTERS_OFF, xla_flags
 

@@ -67,6 +67,8 @@ def test_cli_writes_log_sidecar_and_truth_that_round_trip(tmp_path):
         (["--rig", "colour=3"], "unknown rig key"),
         (["--duration", "-1"], "must be positive"),
         (["--x-phase", "0.7"], "--x-phase must lie in [-0.5, 0.5]"),
+        (["-o", "log.json"], "name it .csv"),
+        (["-o", "."], "is a folder, not a file"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):

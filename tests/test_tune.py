@@ -100,6 +100,8 @@ def test_tune_help_exits_0():
         (["--params", str(EXAMPLE), "-o", "x.json", "--candidates", "0"], "--candidates"),
         (["--params", str(EXAMPLE)], "required"),
         (["--params", str(EXAMPLE), "-o", "x.json", "--amplitude-mm", "400"], "safe twist range allows"),
+        (["--params", str(EXAMPLE), "-o", str(EXAMPLE)], "is one of this command's inputs"),
+        (["--params", str(EXAMPLE), "-o", str(EXAMPLE.parent)], "is a folder, not a file"),
     ],
 )
 def test_tune_usage_errors_exit_2_with_one_line(argv, message, capsys):

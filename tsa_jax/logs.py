@@ -259,6 +259,8 @@ def read_log(path) -> Log:
     path = Path(path)
     if not path.exists():
         raise LogError(path, None, None, "file not found")
+    if path.is_dir():
+        raise LogError(path, None, None, "is a folder, not a log file")
     meta = _read_sidecar(path)
     with open(path, newline="") as fh:
         reader = csv.reader(fh)

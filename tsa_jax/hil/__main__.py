@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .._cli import Parser
+from .._cli import Parser, output_file
 from .._rigconfig import RigConfig
 from ..logs import LogMeta
 from .link import LinkError, SerialLink
@@ -169,7 +169,7 @@ def cmd_run(args, load_controller) -> int:
         limits = _limits(args, ctrl)
         if ctrl_rate and abs(rate - ctrl_rate) > 1e-9:
             err(f"warning: the controller was designed for {ctrl_rate:g} Hz; running it at {rate:g} Hz")
-        args.log.parent.mkdir(parents=True, exist_ok=True)
+        output_file(args.log, keep=[args.controller, getattr(trajectory, "path", None)], log=True)
         with open(args.log, "a"):
             pass  # writable? (fails here, as bad input, rather than after the handshake)
     except (InputError, TrajectoryError, ValueError) as e:

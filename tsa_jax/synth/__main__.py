@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from .._cli import Parser
+from .._cli import Parser, output_file
 from .._cli import effect_arg as _effect
 from .._cli import kv_arg as _kv
 from .._effects import DEFAULT_EFFECTS, EFFECTS, effects_from_public  # noqa: F401 (DEFAULT_EFFECTS re-exported)
@@ -124,15 +124,16 @@ def main(argv=None) -> int:
             raise ValueError("--duration, --rate and --substeps must be positive, --rest not negative")
         if not -0.5 <= args.x_phase <= 0.5:
             raise ValueError(f"--x-phase must lie in [-0.5, 0.5] quanta, got {args.x_phase}")
+        output_file(args.output, log=True)
+        truth_path = args.truth or args.output.with_suffix(".truth.json")
+        output_file(truth_path, keep=[args.output, args.output.with_suffix(".json")], kept="the log or its sidecar")
         log, truth = generate(cfg)
     except (ValueError, KeyError, RuntimeError, FloatingPointError) as e:
         print(f"synth: {e.args[0] if e.args else e}", file=sys.stderr)
         return 2
     from ..logs import write_log
 
-    args.output.parent.mkdir(parents=True, exist_ok=True)
     write_log(args.output, log)
-    truth_path = args.truth or args.output.with_suffix(".truth.json")
     truth_path.write_text(json.dumps(truth, indent=2) + "\n")
     effects = ", ".join(truth["effects"]) or "none"
     print(f"wrote {args.output} ({len(log)} samples at {args.rate:g} Hz; effects: {effects}); truth in {truth_path}")

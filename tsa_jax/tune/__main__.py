@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from .._cli import Parser, run
+from .._cli import Parser, output_file, run
 
 KINDS = ("arc", "arc_seed", "lqr")
 
@@ -88,6 +88,10 @@ def main(argv=None) -> int:
     if missing:
         p.error(f"{args.params}: 'params' lacks {', '.join(missing)}")
     rig = RigConfig.from_dict(rig_block)
+    try:
+        output_file(args.output, keep=[args.params])
+    except ValueError as e:
+        p.error(str(e))
 
     import jax
 
@@ -173,7 +177,6 @@ def main(argv=None) -> int:
         "simulated": "all figures come from the simulator (tsa_jax), not from a rig",
         **problem.info,
     }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(out, indent=2) + "\n")
     if not args.quiet:
         tu = out["tuning"]
