@@ -167,18 +167,17 @@ def _print_table(result) -> None:
     )
 
 
-def fitted_rest_offset(doc: dict, log, log_path: Path) -> float | None:
-    """The rest offset `x_zero` [m] that `doc` (a params.json) fitted to `log`
-    (read from `log_path`), from its `fit.per_log`: the entry with the log's
-    fingerprint (the same samples, wherever the file now is), else, for a file
-    written before fingerprints, the entry with its path. None if that log was
-    not fitted."""
-    entries = [e for e in (doc.get("fit") or {}).get("per_log") or [] if e.get("x_zero") is not None]
+def fitted_entry(doc: dict, log, log_path: Path) -> dict | None:
+    """The entry of `doc`'s `fit.per_log` (a params.json's) for `log`, read from
+    `log_path`: the one with the log's fingerprint (the same samples, wherever
+    the file now is), else, in a file written before fingerprints, the one with
+    its path. None if that log was not fitted."""
+    entries = (doc.get("fit") or {}).get("per_log") or []
     if any(e.get("fingerprint") for e in entries):
         match = [e for e in entries if e.get("fingerprint") == log.fingerprint()]
     else:
         match = [e for e in entries if e.get("log") and Path(e["log"]).resolve() == log_path.resolve()]
-    return float(match[0]["x_zero"]) if match else None
+    return match[0] if match else None
 
 
 def _simulate(args) -> int:
@@ -197,14 +196,19 @@ def _simulate(args) -> int:
     if args.substeps < 1:
         raise ValueError("--substeps must be positive")
     values = dict(doc["values"])
-    x_zero = fitted_rest_offset(doc, log, args.log)
-    if x_zero is not None:
+    fitted = fitted_entry(doc, log, args.log)
+    if fitted is not None and fitted.get("x_zero") is not None:
         # the log this params.json was fitted to: its reading at rest was off by
         # the fitted rest offset, which p0 (derived from that reading) needs back
-        values["x_zero"] = x_zero
-        print(f"rest offset x_zero {x_zero:.3g} m from the fit of this log")
-    elif (doc.get("fit") or {}).get("per_log"):
-        print(f"{args.log} is not a log these parameters were fitted to: its x reading at rest is taken as true")
+        values["x_zero"] = float(fitted["x_zero"])
+        print(f"rest offset x_zero {values['x_zero']:.3g} m from the fit of this log")
+    elif fitted is None and (per_log := (doc.get("fit") or {}).get("per_log")):
+        how = (
+            ""
+            if any(e.get("fingerprint") for e in per_log)
+            else f" (by path: {', '.join(e.get('log') or '?' for e in per_log)})"
+        )
+        print(f"{args.log} is not a log these parameters were fitted to{how}: its x reading at rest is taken as true")
     pred = replay(values, log, args.substeps)
     try:
         write_log(args.output, pred)
