@@ -73,6 +73,7 @@ def parser() -> Parser:
         type=int,
         help=f"integration substeps per sample (default: the params file's fit.substeps, else {FIT_SUBSTEPS})",
     )
+    s.add_argument("--plots", type=Path, metavar="DIR", help="write the measured and replayed channels (PNG) into DIR")
 
     d = sub.add_parser(
         "diagnose",
@@ -184,11 +185,13 @@ def _simulate(args) -> int:
     from tsa_jax.logs import NonFiniteError, read_log, sidecar_path, write_log
     from tsa_jax.paramsfile import read_params
 
-    from ._replay import replay
+    from ._replay import replay, replay_nrmse
 
     doc = read_params(args.params)
     log = read_log(args.log)
     output_file(args.output, keep=[args.log, sidecar_path(args.log), args.params], log=True)
+    if args.plots:
+        output_folder(args.plots)
     if args.substeps is None:  # the discretisation the parameters were fitted under
         args.substeps = (doc.get("fit") or {}).get("substeps") or FIT_SUBSTEPS
         if not isinstance(args.substeps, int):
@@ -217,6 +220,12 @@ def _simulate(args) -> int:
             f"the replay diverged at t = {log.t[e.row - 1]:.2f} s (sample {e.row}) at {args.substeps} substeps "
             "per sample: give more (--substeps)"
         ) from None
+    err = replay_nrmse(log, pred)
+    print("replay error (RMS, of the measured spread): " + ", ".join(f"{c} {100 * e:.3g} %" for c, e in err.items()))
+    if args.plots:
+        from ._plots import plot_replay
+
+        print(f"wrote {plot_replay(log, pred, err, args.plots)}")
     print(f"wrote {args.output} ({len(pred)} samples)")
     return 0
 

@@ -94,3 +94,30 @@ def plot_fit(result: FitResult, directory, prefix: str = "fit") -> list[Path]:
         fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
         plt.close(fig)
     return paths
+
+
+def plot_replay(measured, predicted, nrmse: dict, directory, name: str = "simulate_channels.png") -> Path:
+    """The log's channels against an open-loop replay of its input (`simulate`),
+    each with the replay's error below it."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(8, 1, figsize=(11, 12), sharex=True, gridspec_kw={"height_ratios": [3, 1] * 4})
+    t = measured.t
+    for c, (key, label, k) in enumerate(CHANNELS):
+        top, bottom = axes[2 * c], axes[2 * c + 1]
+        m, p = getattr(measured, key) * k, getattr(predicted, key) * k
+        top.plot(t, m, ".", ms=1.5, color="0.5", label="measured")
+        top.plot(t, p, "-", lw=0.8, color="C0", label="replay")
+        top.set_ylabel(label)
+        top.set_title(f"{key}: error {100 * nrmse[key]:.3g} % of the measured spread", fontsize=9, loc="left")
+        bottom.plot(t, p - m, "-", lw=0.6, color="C3")
+        bottom.axhline(0, color="k", lw=0.5)
+        bottom.set_ylabel("replay -\nmeasured", fontsize=7)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"open-loop replay of {measured.path or 'the log'}'s input (one start, no window corrections)")
+    fig.tight_layout()
+    path = directory / name
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -28,3 +28,15 @@ def replay(values: dict[str, float], log: Log, substeps: int = FIT_SUBSTEPS) -> 
     return dataclasses.replace(
         log, theta=out[:, 0], i=out[:, 1], x=out[:, 2], f=out[:, 3], meta=meta, extra={}, path=None
     )
+
+
+def replay_nrmse(measured: Log, predicted: Log) -> dict[str, float]:
+    """Per channel, RMS(predicted - measured) / std(measured) over the whole log
+    (DESIGN.md section 5's `val_nrmse`, of an open-loop replay rather than of
+    windows started from the data). A channel that does not vary gets inf."""
+    out = {}
+    for c in ("theta", "i", "x", "f"):
+        m, e = getattr(measured, c), getattr(predicted, c) - getattr(measured, c)
+        sd = float(np.std(m))
+        out[c] = float(np.sqrt(np.mean(e**2)) / sd) if sd > 0 else float("inf")
+    return out

@@ -63,8 +63,16 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     assert "not identifiable" in printed and "wrote" in printed
 
     pred = tmp_path / "pred.csv"
-    assert main(["simulate", "--params", str(out), str(short_log), "-o", str(pred)]) == 0
+    capsys.readouterr()
+    argv = ["simulate", "--params", str(out), str(short_log), "-o", str(pred), "--plots", str(tmp_path / "sim")]
+    assert main(argv) == 0
     p, m = logs.read_log(pred), logs.read_log(short_log)
+    # the replay's error per channel, said, as RMS over the measured spread
+    said = capsys.readouterr().out
+    assert (tmp_path / "sim" / "simulate_channels.png").stat().st_size > 10_000
+    for c in ("theta", "i", "x", "f"):
+        e = np.sqrt(np.mean((getattr(p, c) - getattr(m, c)) ** 2)) / np.std(getattr(m, c))
+        assert f"{c} {100 * e:.3g} %" in said
     np.testing.assert_array_equal(p.t, m.t)
     np.testing.assert_array_equal(p.u, m.u)
     assert list(p.columns()) == list(m.columns())
@@ -75,7 +83,7 @@ def test_fit_then_simulate(short_log, tmp_path, capsys):
     # put back (p0 moves by it: the start by exactly that, the rest of the
     # trace about as much, the spring pulling a little against it)
     x_zero = doc["fit"]["per_log"][0]["x_zero"]
-    assert f"rest offset x_zero {x_zero:.3g} m" in capsys.readouterr().out
+    assert f"rest offset x_zero {x_zero:.3g} m" in said
     from identification import replay
     from tsa_jax.paramsfile import read_params
 
