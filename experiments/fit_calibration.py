@@ -1,7 +1,7 @@
 """Calibration of the fit's standard errors: 20 noise seeds of one synthetic rig,
 or single fits of many random rigs.
 
-    python experiments/fit_calibration.py [--seeds 20] [--rig-seed S] [--x-phase random]
+    python experiments/fit_calibration.py [--seeds 20] [--rig-seed S | --example] [--x-phase random]
         [--methods cluster,gn,channels] [-o PATH]
     python experiments/fit_calibration.py --random-rigs 24 [--seed0 8000] [--substeps 20] [--x-phase random]
         [--methods hessian,cluster] [--max-steps 40] [--tol 1e-4] [-o PATH]
@@ -10,7 +10,10 @@ Noise seeds: the same rig, excitation and start (30 % off the truth); only the
 sensor noise differs between runs (with `--x-phase random`, the linear
 encoder's grid too, drawn per noise seed: every sensor error the rig's motion
 leaves free). The rig is a fixed one, or with
-`--rig-seed` a random rig of the blind benchmark's kind (experiments/scenarios.py).
+`--rig-seed` a random rig of the blind benchmark's kind (experiments/scenarios.py),
+or with `--example` the bundled example's (`examples/truth/example.truth.json`,
+its asymmetric friction included), fitted as the README fits it: that effect
+added, from the nominal start, both starts (`identification fit --effects`).
 For each parameter: how often the truth lies within +-2 standard errors
 (target 85-99 %), the mean relative error (bias) and its standard error
 across seeds, the spread, and the mean relative standard error; for each of
@@ -35,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -55,6 +59,17 @@ from tsa_jax.synth import SynthConfig, generate  # noqa: E402
 
 RIG = RigConfig(spring_k_n_per_m=4000.0, spring_free_x_m=-0.005)
 VALUES = {"c_v": 8.0}
+EXAMPLE_TRUTH = Path(__file__).parents[1] / "examples" / "truth" / "example.truth.json"
+
+
+def example_config(duration: float) -> tuple[SynthConfig, tuple[str, ...]]:
+    """The bundled example log's synthetic rig (its truth file) and its effects."""
+    doc = json.loads(EXAMPLE_TRUTH.read_text())
+    values = {k: v for k, v in doc["truth"]["values"].items() if k != "p0"}
+    cfg = SynthConfig(
+        rig=RigConfig.from_dict(doc["rig"]), values=values, duration_s=duration, seed=doc["truth"]["seed"]
+    )
+    return cfg, tuple(doc["effects"])
 
 
 def _summary(rows, truth, label):
@@ -177,7 +192,10 @@ def noise_seeds(args) -> dict:
     rows = {m: [] for m in methods}
     t0 = time.perf_counter()
     truth = None
-    if args.rig_seed is None:
+    effects = ()
+    if args.example:
+        base, effects = example_config(args.duration)
+    elif args.rig_seed is None:
         base = SynthConfig(rig=RIG, values=VALUES, duration_s=args.duration, seed=2024)
     else:
         base = scenarios.effect_free(args.rig_seed, args.duration)
@@ -187,8 +205,9 @@ def noise_seeds(args) -> dict:
         log, doc = generate(dataclasses.replace(base, noise_seed=1000 + k, x_phase=phases[-1]))
         truth = doc["truth"]["values"]
         rng = np.random.default_rng(5)
-        start = {n: truth[n] * (1 + 0.3 * rng.choice([-1.0, 1.0])) for n in I.BASELINE_FREE}
-        res = I.fit_logs([log], start=start, options=I.FitOptions(substeps=args.substeps, progress=False))
+        start = None if args.example else {n: truth[n] * (1 + 0.3 * rng.choice([-1.0, 1.0])) for n in I.BASELINE_FREE}
+        options = I.FitOptions(substeps=args.substeps, progress=False, every_start=args.example)
+        res = I.fit_logs([log], start=start, effects=effects, options=options)
         for m in methods:
             unc = _errors(res, m)
             rows[m].append({n: (res.values[n], unc.stderr.get(n)) for n in res.free if n in truth})
@@ -201,6 +220,8 @@ def noise_seeds(args) -> dict:
         "substeps": args.substeps,
         "rig": base.rig.to_dict(),
         "rig_seed": args.rig_seed,
+        "example": args.example,
+        "effects": list(effects),
         "x_phase": args.x_phase,
         "x_phases": phases,
         "values": dict(base.values),
@@ -208,7 +229,8 @@ def noise_seeds(args) -> dict:
         "methods": methods,
         "parameters": by_method[methods[0]],
         "by_method": {m: v for m, v in by_method.items() if m != methods[0]},
-        "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; start 30 % off",
+        "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; "
+        + ("the nominal start, both starts, as the fit command" if args.example else "start 30 % off"),
     }
 
 
@@ -216,6 +238,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--rig-seed", type=int, help="noise seeds of this random rig (scenarios.random_rig) instead")
+    p.add_argument("--example", action="store_true", help="noise seeds of the bundled example's rig instead")
     p.add_argument("--random-rigs", type=int, help="instead: this many random effect-free rigs, one fit each")
     p.add_argument("--seed0", type=int, default=8000, help="with --random-rigs: the first rig's seed")
     p.add_argument("--duration", type=float, default=60.0)
@@ -246,6 +269,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.random_rigs is not None and args.random_rigs < 2:
         p.error("--random-rigs: at least 2")
+    if args.example and (args.rig_seed is not None or args.random_rigs):
+        p.error("--example is a rig of its own: not with --rig-seed or --random-rigs")
     if args.seeds < 2 or args.substeps < 1 or args.max_steps < 1 or not args.tol > 0:
         p.error("--seeds must be at least 2, --substeps and --max-steps positive, --tol above 0")
     result = random_rigs(args) if args.random_rigs else noise_seeds(args)
