@@ -229,7 +229,9 @@ def noise_seeds(args) -> dict:
         "methods": methods,
         "parameters": by_method[methods[0]],
         "by_method": {m: v for m, v in by_method.items() if m != methods[0]},
-        "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; "
+        "fits": [{n: list(v) for n, v in r.items()} for r in rows[methods[0]]],
+        "note": "synthetic rig (tsa_jax.synth); same excitation, noise seeds 1000..; (estimate, se) per "
+        "parameter and seed in fits; "
         + ("the nominal start, both starts, as the fit command" if args.example else "start 30 % off"),
     }
 
