@@ -117,7 +117,8 @@ def _fit(args) -> int:
     start = read_params(args.start)["values"] if args.start else None
     if args.window <= 0 or args.substeps < 1:
         raise ValueError("--window and --substeps must be positive")
-    output_file(args.output, keep=[*args.logs, *map(sidecar_path, args.logs), args.start])
+    # (the --start file may be refined in place: it has been read)
+    output_file(args.output, keep=[*args.logs, *map(sidecar_path, args.logs)])
     if args.plots:
         output_folder(args.plots)
     options = FitOptions(

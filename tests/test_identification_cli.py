@@ -250,6 +250,9 @@ def test_outputs_that_cannot_be_written_exit_2_before_any_work(short_log, tmp_pa
         _one_line_error(capsys, argv, needle)
     assert {p: p.read_bytes() for p in inputs} == inputs
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "params.json"]
+    # the start may be refined in place (it has been read): the fit is reached
+    with pytest.raises(AssertionError, match="the work began"):
+        main(["fit", log, "--start", str(params), "-o", str(params)])
 
 
 def test_compile_settings_are_added_only_where_unset_and_known():
