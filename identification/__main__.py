@@ -182,6 +182,17 @@ def fitted_entry(doc: dict, log, log_path: Path) -> dict | None:
     return match[0] if match else None
 
 
+def rig_differences(given: dict, rig) -> list[str]:
+    """The keys of a params file's `rig` block (`given`) whose values differ from
+    the log's rig configuration `rig`, as 'key LOG's (params' PARAMS)'."""
+    mine = rig.to_dict()
+    return [
+        f"{k} {mine[k]:g} (params {v:g})"
+        for k, v in given.items()
+        if k in mine and v is not None and float(v) != float(mine[k])
+    ]
+
+
 def _simulate(args) -> int:
     from tsa_jax.logs import NonFiniteError, read_log, sidecar_path, write_log
     from tsa_jax.paramsfile import read_params
@@ -200,6 +211,9 @@ def _simulate(args) -> int:
     if args.substeps < 1:
         raise ValueError("--substeps must be positive")
     values = dict(doc["values"])
+    differ = rig_differences(doc.get("rig") or {}, log.meta.rig)
+    if differ:  # a log of another rig (or another set-up of this one): replayed as the log's sidecar says
+        print(f"{args.log}'s rig is not the params file's: {', '.join(differ)}; replayed with the log's")
     fitted = fitted_entry(doc, log, args.log)
     if fitted is not None and fitted.get("x_zero") is not None:
         # the log this params.json was fitted to: its reading at rest was off by

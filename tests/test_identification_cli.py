@@ -172,10 +172,21 @@ def test_fit_descends_from_both_starts_unless_told_one(short_log, tmp_path):
         assert docs[True]["start"] == docs[False]["start"]
 
 
-def test_simulate_accepts_a_minimal_params_file(short_log, tmp_path):
+def test_simulate_accepts_a_minimal_params_file(short_log, tmp_path, capsys):
     params = tmp_path / "min.json"
     params.write_text(json.dumps({"params": {"R": 9.7, "K_t": 0.1186, "K_b": 0.0611}, "effects": {}, "rig": {}}))
     assert main(["simulate", "--params", str(params), str(short_log), "-o", str(tmp_path / "p.csv")]) == 0
+    assert "rig is not" not in capsys.readouterr().out
+    # a rig block that is not the log's: said, key by key, and the log's taken
+    rig = logs.read_log(short_log).meta.rig
+    block = {"load_mass_kg": rig.load_mass_kg * 2, "gear_ratio": rig.gear_ratio, "n_strands": rig.n_strands + 1}
+    params.write_text(json.dumps({"params": {"R": 9.7}, "rig": block}))
+    assert main(["simulate", "--params", str(params), str(short_log), "-o", str(tmp_path / "p2.csv")]) == 0
+    said = capsys.readouterr().out
+    assert f"load_mass_kg {rig.load_mass_kg:g} (params {2 * rig.load_mass_kg:g})" in said
+    assert f"n_strands {rig.n_strands:g} (params {rig.n_strands + 1:g})" in said and "gear_ratio" not in said
+    a, b = (logs.read_log(tmp_path / f).x for f in ("p.csv", "p2.csv"))
+    np.testing.assert_array_equal(a, b)
 
 
 def test_missing_sidecar_exits_2(short_log, tmp_path, capsys):
