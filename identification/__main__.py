@@ -184,7 +184,7 @@ def fitted_entry(doc: dict, log, log_path: Path) -> dict | None:
 
 def rig_differences(given: dict, rig) -> list[str]:
     """The keys of a params file's `rig` block (`given`) whose values differ from
-    the log's rig configuration `rig`, as 'key LOG's (params' PARAMS)'."""
+    the log's rig configuration `rig`, each as 'key LOG_VALUE (params VALUE)'."""
     mine = rig.to_dict()
     return [
         f"{k} {mine[k]:g} (params {v:g})"

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ._effects import DEFAULT_EFFECTS, EFFECTS
+from .logs import sidecar_path
 
 
 class Parser(argparse.ArgumentParser):
@@ -66,7 +67,7 @@ def output_file(path, keep=(), log: bool = False, kept: str = "one of this comma
         raise ValueError(f"{path}: is a folder, not a file to write")
     targets = {path: str(path)}
     if log:
-        side = path.with_suffix(".json")
+        side = sidecar_path(path)
         if side == path:
             raise ValueError(f"{path}: a log is written as CSV with a .json sidecar beside it; name it .csv")
         targets[side] = f"{path}'s sidecar {side}"

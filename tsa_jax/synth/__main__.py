@@ -14,6 +14,7 @@ from .._cli import kv_arg as _kv
 from .._effects import DEFAULT_EFFECTS, EFFECTS, effects_from_public  # noqa: F401 (DEFAULT_EFFECTS re-exported)
 from .._params import BASELINE_NAMES
 from .._rigconfig import RigConfig
+from ..logs import sidecar_path, write_log
 from ._generate import SynthConfig, generate
 from ._hidden import parse_hidden
 
@@ -126,13 +127,11 @@ def main(argv=None) -> int:
             raise ValueError(f"--x-phase must lie in [-0.5, 0.5] quanta, got {args.x_phase}")
         output_file(args.output, log=True)
         truth_path = args.truth or args.output.with_suffix(".truth.json")
-        output_file(truth_path, keep=[args.output, args.output.with_suffix(".json")], kept="the log or its sidecar")
+        output_file(truth_path, keep=[args.output, sidecar_path(args.output)], kept="the log or its sidecar")
         log, truth = generate(cfg)
     except (ValueError, KeyError, RuntimeError, FloatingPointError) as e:
         print(f"synth: {e.args[0] if e.args else e}", file=sys.stderr)
         return 2
-    from ..logs import write_log
-
     write_log(args.output, log)
     truth_path.write_text(json.dumps(truth, indent=2) + "\n")
     effects = ", ".join(truth["effects"]) or "none"
