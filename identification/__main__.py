@@ -22,7 +22,8 @@ def parser() -> Parser:
         "fit",
         help="fit the rig's parameters to one or more logs",
         description="Output-error fit (multiple shooting) of the baseline parameters, shared by "
-        "all logs, with Gauss-Newton standard errors; writes tsa-params/1.",
+        "all logs, with cluster-robust standard errors (by default the sandwich over windows on the exact "
+        "Hessian); writes tsa-params/1.",
     )
     f.add_argument("logs", nargs="+", type=Path, metavar="LOG.csv")
     f.add_argument("-o", "--output", required=True, type=Path, help="params.json to write")
