@@ -310,6 +310,8 @@ def test_cli_controller_module_or_file(tmp_path):
         (["--trajectory", "zigzag:a=1"], "unknown trajectory"),
         (["--trajectory", "sine:amp=0.01,period=4", "--duration", "-1"], "duration"),
         (["--trajectory", "sine:amp=0.01,period=4", "--rate", "5000"], "rate must be"),
+        (["--trajectory", "sine:amp=0.01,period=4", "--spin-us", "-5"], "spin must not be negative"),
+        (["--trajectory", "sine:amp=0.01,period=4", "--telemetry-timeout-ms", "0"], "telemetry timeout must be"),
         (["--trajectory", "sine:amp=0.01,period=4", "--theta-min-rev", "-2"], "twist limits"),
         (["--trajectory", "sine:amp=0.01,period=4", "--log", "run.json"], "name it .csv"),
         (["--trajectory", "sine:amp=0.01,period=4", "--log", "."], "is a folder, not a file"),
@@ -373,6 +375,50 @@ def test_cli_missing_port_is_a_link_failure(tmp_path):
 def test_hil_imports_without_jax(module):
     code = f"import sys, {module}; sys.exit('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+class ScriptedLink:
+    """A link that answers each `recv` with the next item of `script` (None:
+    nothing came, after sleeping the timeout out as select would; nothing once
+    the script is done), recording the timeouts it was given."""
+
+    def __init__(self, script=()):
+        self.timeouts, self.script = [], list(script)
+
+    def recv(self, timeout):
+        self.timeouts.append(timeout)
+        frame = self.script.pop(0) if self.script else None
+        if frame is None:
+            time.sleep(timeout)
+        return frame
+
+
+def test_telemetry_wait_sleeps_then_polls_until_its_deadline():
+    from tsa_jax.hil.session import DeviceSession
+
+    link = ScriptedLink()
+    t0 = time.monotonic()
+    assert DeviceSession(link).await_telemetry(7, 0.05, spin_s=0.02) is None
+    assert time.monotonic() - t0 >= 0.05
+    first, rest = link.timeouts[0], link.timeouts[1:]
+    assert 0.0 < first <= 0.03  # asleep only until the spin begins
+    assert all(t == 0.0 for t in rest)  # then polled (not at all if the sleep overran the deadline)
+    link = ScriptedLink()
+    DeviceSession(link).await_telemetry(7, 0.02)  # no spin: one sleep over the whole wait
+    assert len(link.timeouts) == 1 and 0.019 < link.timeouts[0] <= 0.02
+
+
+def test_telemetry_wait_returns_the_answer_that_arrives_while_polling():
+    from tsa_jax.hil.session import DeviceInfo, DeviceSession
+
+    stale = P.Frame(P.Telemetry(0, 0, 0, 0, 0, 0, 0, 6, 0), 0, 900)  # the answer to sample 6
+    answer = P.Frame(P.Telemetry(1216, 0, 0, 0, 0, 0, 0, 7, 0), 1, 1000)
+    link = ScriptedLink([None, None, stale, answer])
+    s = DeviceSession(link)
+    s.info = DeviceInfo(1, 1216, 40000, 1600, 100, 12000, 799, 50, "x")
+    m = s.await_telemetry(7, 1.0, spin_s=0.99)
+    assert m is not None and m.theta == pytest.approx(TWO_PI) and s.stale == 1
+    assert 0.0 < link.timeouts[0] <= 0.01 and link.timeouts[1:] == [0.0, 0.0, 0.0]
 
 
 def test_measurement_units():

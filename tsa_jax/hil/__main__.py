@@ -66,7 +66,12 @@ def parser() -> Parser:
     g.add_argument("--max-missing", type=int, default=5, help="stop after this many ticks without telemetry")
     t = r.add_argument_group("timing")
     t.add_argument("--telemetry-timeout-ms", type=float, help="wait for telemetry per tick (default 80%% of a period)")
-    t.add_argument("--spin-us", type=float, default=200.0, help="busy-wait this long before each tick (default 200)")
+    t.add_argument(
+        "--spin-us",
+        type=float,
+        default=200.0,
+        help="busy-wait this long before each tick and at the end of each wait for telemetry (default 200)",
+    )
     t.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO priority and locked memory")
     t.add_argument(
         "--home-twist-rev",

@@ -56,7 +56,7 @@ class RunConfig:
     rate_hz: float = 100.0
     duration_s: float = 60.0
     telemetry_timeout_s: float | None = None  # default: 80 % of the period
-    spin_s: float = 2e-4
+    spin_s: float = 2e-4  # busy-waited before each tick and at the end of each telemetry wait
     handshake_timeout_s: float = 2.0
     home: tuple[float, float] | None = None  # (theta [rad], x [m]) to declare before arming
     realtime: bool = False
@@ -67,6 +67,10 @@ class RunConfig:
             raise ValueError(f"rate must be in (0, 1000] Hz, got {self.rate_hz:g}")
         if self.duration_s <= 0:
             raise ValueError("duration must be positive")
+        if self.telemetry_timeout_s is not None and self.telemetry_timeout_s <= 0:
+            raise ValueError(f"telemetry timeout must be positive, got {1e3 * self.telemetry_timeout_s:g} ms")
+        if self.spin_s < 0:
+            raise ValueError(f"spin must not be negative, got {1e6 * self.spin_s:g} us")
 
 
 @dataclasses.dataclass
@@ -194,7 +198,7 @@ def run(
             seq = session.send_sample()
             # leave time for the controller, the command and the log row
             budget = min(tlm_timeout, ticker.deadline() - ticker.now() - RESERVE_S)
-            m = session.await_telemetry(seq, max(budget, 0.0))
+            m = session.await_telemetry(seq, max(budget, 0.0), config.spin_s)
             rtt = time.perf_counter() - t_send
             monitor.telemetry(m is not None, t, period)
             x_ref, dx_ref, ddx_ref = trajectory(t)

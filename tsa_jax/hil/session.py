@@ -178,13 +178,19 @@ class DeviceSession:
     def send_sample(self) -> int:
         return self.link.send(P.Sample())
 
-    def await_telemetry(self, seq: int, timeout_s: float) -> Measurement | None:
+    def await_telemetry(self, seq: int, timeout_s: float, spin_s: float = 0.0) -> Measurement | None:
         """The TELEMETRY answering SAMPLE `seq`, or None after `timeout_s`;
-        answers to earlier samples (late) are discarded."""
+        answers to earlier samples (late) are discarded. The last `spin_s` of
+        the wait polls the link instead of sleeping in it, so that the wait ends
+        on time: on the development VM a select's wake-up came 40-330 us late,
+        and at 500 Hz that pushed a tick's work past the next tick."""
         deadline = time.monotonic() + timeout_s
         while True:
-            frame = self.link.recv(max(0.0, deadline - time.monotonic()))
+            left = deadline - time.monotonic()
+            frame = self.link.recv(left - spin_s if left > spin_s else 0.0)
             if frame is None:
+                if time.monotonic() < deadline:
+                    continue
                 return None
             msg = frame.msg
             if isinstance(msg, P.Telemetry) and msg.sample_seq == seq:
