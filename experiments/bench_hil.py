@@ -14,7 +14,7 @@ the emulator runs with a 1 s one here, so that a trip does not cut the run). The
 twist defined here (to exercise the loop, not to control well).
 
 Targets on this machine: at 500 Hz, p99 jitter <= 200 us and no missed
-deadline. The machine is a shared 2-vCPU VM: the load and the CPU time stolen
+deadline, in every 500 Hz run (`--rates 500 500 500` repeats one). The machine is a shared 2-vCPU VM: the load and the CPU time stolen
 by the hypervisor during each run are recorded next to the figures. With
 --realtime the host loop (SCHED_FIFO 50) and the emulator (40) run at real-time
 priority, as a rig's host would and as a device on its own CPU does. Writes
@@ -201,10 +201,13 @@ def main(argv=None) -> int:
     for rate, baud in plan:
         print(f"bench_hil: {rate:g} Hz at {baud} baud for {args.duration:g} s ...", flush=True)
         rows.append(bench_one(rate, args.duration, baud, args.controller, args.realtime, runs_dir))
-    target = next((r for r in rows if r["rate_hz"] == TARGET_RATE and r["baud"] == args.baud), None)
-    met = None
-    if target is not None and target["jitter_us"]["p99"] is not None:
-        met = target["jitter_us"]["p99"] <= TARGET_P99_US and target["missed_deadlines"] == 0
+    # every run at the target rate (`--rates 500 500 500` repeats it) is judged
+    judged = [
+        r["jitter_us"]["p99"] <= TARGET_P99_US and r["missed_deadlines"] == 0
+        for r in rows
+        if r["rate_hz"] == TARGET_RATE and r["baud"] == args.baud and r["jitter_us"]["p99"] is not None
+    ]
+    met = all(judged) if judged else None
     doc = {
         "what": "host loop timing against the rig emulator (python -m hil.emulator): an emulated rig, no hardware",
         "machine": {
@@ -218,6 +221,7 @@ def main(argv=None) -> int:
             "jitter_p99_us_max": TARGET_P99_US,
             "missed_deadlines": 0,
             "met": met,
+            "runs_met": f"{sum(judged)} of {len(judged)}",
         },
         "runs": rows,
     }
@@ -238,6 +242,8 @@ def main(argv=None) -> int:
             f"   {100 * r['machine']['steal_fraction']:4.1f} %"
         )
     verdict = {True: "met", False: "NOT met", None: "not measured"}[met]
+    if len(judged) > 1:
+        verdict += f" (in {sum(judged)} of {len(judged)} runs)"
     print(f"\ntarget at {TARGET_RATE} Hz (p99 jitter <= {TARGET_P99_US:g} us, no missed deadline): {verdict}")
     print(f"(emulated rig, no hardware; wrote {args.output})")
     return 0
