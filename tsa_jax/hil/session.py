@@ -182,7 +182,7 @@ class DeviceSession:
         """The TELEMETRY answering SAMPLE `seq`, or None after `timeout_s`;
         answers to earlier samples (late) are discarded. The last `spin_s` of
         the wait polls the link instead of sleeping in it, so that the wait ends
-        on time: on the development VM a select's wake-up came 40-330 us late,
+        on time: on the development VM a select's wake-up came 40-350 us late,
         and at 500 Hz that pushed a tick's work past the next tick."""
         deadline = time.monotonic() + timeout_s
         while True:
