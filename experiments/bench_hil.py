@@ -14,8 +14,9 @@ the emulator runs with a 1 s one here, so that a trip does not cut the run). The
 twist defined here (to exercise the loop, not to control well).
 
 Targets on this machine: at 500 Hz, p99 jitter <= 200 us and no missed
-deadline, in every 500 Hz run (`--rates 500 500 500` repeats one). The machine is a shared 2-vCPU VM: the load and the CPU time stolen
-by the hypervisor during each run are recorded next to the figures. With
+deadline, in every 500 Hz run (`--rates 500 500 500` repeats one). The
+machine is a shared 2-vCPU VM: the load and the CPU time stolen by the
+hypervisor during each run are recorded next to the figures. With
 --realtime the host loop (SCHED_FIFO 50) and the emulator (40) run at real-time
 priority, as a rig's host would and as a device on its own CPU does. Writes
 experiments/results/bench_hil.json (bench_hil_realtime.json with --realtime).
@@ -101,6 +102,12 @@ def start_emulator(baud: int, realtime: bool, events: Path):
     return proc, port
 
 
+def longest_run(flags: np.ndarray) -> int:
+    """The most consecutive True entries of `flags`."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
+    return int(np.max(edges[1::2] - edges[::2])) if edges.size else 0
+
+
 def bench_one(rate: float, duration: float, baud: int, controller_path, realtime: bool, out_dir: Path) -> dict:
     if controller_path:
         from tsa_jax.hil.controllers import load_controller
@@ -148,6 +155,8 @@ def bench_one(rate: float, duration: float, baud: int, controller_path, realtime
         "missed_deadlines": tm.get("overruns"),
         "skipped_ticks": tm.get("skipped"),
         "ticks_without_telemetry": int((~ok).sum()),
+        # `hil run` stops after --max-missing (5) of these in a row
+        "longest_run_without_telemetry": longest_run(~ok),
         "jitter_us": {k: tm.get(f"jitter_{k}_us") for k in ("p50", "p99", "max")},
         "period_error_us": {k: tm.get(f"period_err_{k}_us") for k in ("p50", "p99", "max")},
         "command_gaps_ms": {"max": float(gaps.max()), "over_50ms": int((gaps > 50).sum())},
@@ -227,7 +236,7 @@ def main(argv=None) -> int:
     }
     args.output.write_text(json.dumps(doc, indent=2) + "\n")
     print(
-        "\nrate    baud     ended      jitter p50/p99/max [us]   missed  skipped  no-tlm  rtt p50/p99 [us]"
+        "\nrate    baud     ended      jitter p50/p99/max [us]   missed  skipped  no-tlm (run)  rtt p50/p99 [us]"
         "  ctrl p50 [us]  gaps>50ms  steal"
     )
     for r in rows:
@@ -236,6 +245,7 @@ def main(argv=None) -> int:
             f"{r['rate_hz']:5.0f}  {r['baud']:8d}  {r['ended']:9s}"
             f"  {j['p50']:6.1f} / {j['p99']:7.1f} / {j['max']:8.1f}"
             f"   {r['missed_deadlines']:6d}  {r['skipped_ticks']:7d}  {r['ticks_without_telemetry']:6d}"
+            f" ({r['longest_run_without_telemetry']:3d})"
             f"   {rt_.get('p50', float('nan')):6.0f} / {rt_.get('p99', float('nan')):6.0f}"
             f"    {r['controller_step_us'].get('p50', float('nan')):7.1f}"
             f"   {r['command_gaps_ms']['over_50ms']:8d}"
