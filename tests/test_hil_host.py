@@ -359,6 +359,12 @@ def test_cli_missing_port_is_a_link_failure(tmp_path):
     assert p.returncode == 4 and one_line(p) and "cannot open" in p.stderr
 
 
+def test_max_missing_default_spans_50_ms_at_least_5_ticks():
+    from tsa_jax.hil.__main__ import missing_ticks
+
+    assert [missing_ticks(r) for r in (20.0, 50.0, 100.0, 250.0, 500.0, 1000.0)] == [5, 5, 5, 13, 25, 50]
+
+
 # --- boundaries ----------------------------------------------------------------------
 
 

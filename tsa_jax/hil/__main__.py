@@ -63,7 +63,11 @@ def parser() -> Parser:
     g.add_argument("--theta-max-rev", type=float, help="highest twist allowed, revolutions")
     g.add_argument("--f-max", type=float, help="highest force allowed, N")
     g.add_argument("--i-max", type=float, help="highest |current| allowed, A")
-    g.add_argument("--max-missing", type=int, default=5, help="stop after this many ticks without telemetry")
+    g.add_argument(
+        "--max-missing",
+        type=int,
+        help="stop after this many ticks in a row without telemetry (default: those of 50 ms, at least 5)",
+    )
     t = r.add_argument_group("timing")
     t.add_argument("--telemetry-timeout-ms", type=float, help="wait for telemetry per tick (default 80%% of a period)")
     t.add_argument(
@@ -125,7 +129,16 @@ def _rig_block(args, controller_doc: dict) -> tuple[RigConfig, str]:
     return RigConfig(), "defaults (the controller has no model.rig; pass --rig)"
 
 
-def _limits(args, ctrl) -> HostLimits:
+def missing_ticks(rate_hz: float) -> int:
+    """The default `--max-missing`: the ticks of 50 ms (the device's watchdog),
+    at least 5. On the development VM, against the emulator at 500 Hz, each of
+    six 60 s runs had a stretch of 5-9 ticks in a row without telemetry
+    (`bench_hil.py`), and the former default, 5 ticks at any rate (10 ms
+    there), would have stopped each of them as a link failure."""
+    return max(5, math.ceil(0.05 * rate_hz - 1e-9))
+
+
+def _limits(args, ctrl, rate_hz: float) -> HostLimits:
     rev = lambda v: None if v is None else v * TWO_PI  # noqa: E731
     return HostLimits.from_controller(
         getattr(ctrl, "limits", None),
@@ -133,7 +146,7 @@ def _limits(args, ctrl) -> HostLimits:
         theta_max=rev(args.theta_max_rev),
         f_max=args.f_max,
         i_max=args.i_max,
-        max_missing=args.max_missing,
+        max_missing=missing_ticks(rate_hz) if args.max_missing is None else args.max_missing,
     )
 
 
@@ -171,7 +184,7 @@ def cmd_run(args, load_controller) -> int:
             realtime=args.realtime,
             progress_s=0.0 if args.quiet else 5.0,
         )
-        limits = _limits(args, ctrl)
+        limits = _limits(args, ctrl, rate)
         if ctrl_rate and abs(rate - ctrl_rate) > 1e-9:
             err(f"warning: the controller was designed for {ctrl_rate:g} Hz; running it at {rate:g} Hz")
         output_file(args.log, keep=[args.controller, getattr(trajectory, "path", None)], log=True)
