@@ -155,7 +155,7 @@ def bench_one(rate: float, duration: float, baud: int, controller_path, realtime
         "missed_deadlines": tm.get("overruns"),
         "skipped_ticks": tm.get("skipped"),
         "ticks_without_telemetry": int((~ok).sum()),
-        # `hil run` stops after --max-missing (5) of these in a row
+        # `hil run` stops after --max-missing of these in a row (by default 50 ms of ticks)
         "longest_run_without_telemetry": longest_run(~ok),
         "jitter_us": {k: tm.get(f"jitter_{k}_us") for k in ("p50", "p99", "max")},
         "period_error_us": {k: tm.get(f"period_err_{k}_us") for k in ("p50", "p99", "max")},
