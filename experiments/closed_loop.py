@@ -8,9 +8,10 @@
    code path, with a collection controller defined here: PD on the load
    position along a multisine reference, plus a voltage dither), logged as
    tsa-log/1.
-3. `python -m identification fit` and `diagnose` on that log.
+3. `python -m identification fit` and `diagnose` on that log, then `fit
+   --effects` with the effects diagnose named, as a user would.
 4. `python -m tsa_jax.tune` twice: on the datasheet (nominal) parameters, the
-   "before", and on the fitted ones, the "after".
+   "before", and on the fitted ones (with the named effects), the "after".
 5. Both controllers through the host on fresh emulators of the same rig,
    tracking the same sine; tracking error before and after, and whether
    diagnose named the concealed effect.
@@ -144,6 +145,15 @@ def tool(argv: list[str], timeout: float) -> tuple[int, str]:
     return p.returncode, tail
 
 
+def relative_errors(doc: dict, truth: dict, effect: str, values: dict) -> dict:
+    """(fitted - true) / true of a params file's parameters, and of the concealed
+    effect's public parameters where the file has that effect."""
+    out = {k: (v - truth[k]) / truth[k] for k, v in doc.get("params", {}).items() if truth.get(k)}
+    fitted = (doc.get("effects") or {}).get(effect) or {}
+    out.update({f"{effect}.{k}": (fitted[k] - v) / v for k, v in values.items() if v and k in fitted})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--effect", default="deadzone:u_dz=0.6", help="the concealed effect (NAME[:k=v,...])")
@@ -208,10 +218,7 @@ def main(argv=None) -> int:
         code, tail = tool(["-m", "identification", "fit", str(collect_log), "-o", str(params_path)], args.tool_timeout)
         steps["fit"] = {"status": "ran" if code == 0 else "failed", "exit_status": code, "last_line": tail}
         if code == 0:
-            fitted = json.loads(params_path.read_text())
-            steps["fit"]["relative_error"] = {
-                k: (v - truth[k]) / truth[k] for k, v in fitted.get("params", {}).items() if truth.get(k)
-            }
+            steps["fit"]["relative_error"] = relative_errors(json.loads(params_path.read_text()), truth, name, values)
         code, tail = tool(
             ["-m", "identification", "diagnose", str(collect_log), "-o", str(report_path)], args.tool_timeout
         )
@@ -230,11 +237,28 @@ def main(argv=None) -> int:
                 named_the_concealed_effect=name in final or name in accepted,
                 summary=report.get("summary"),
             )
+            if final:  # as a user would: the rig refitted with what diagnose named, for the tuning
+                refit_path = work / "params_effects.json"
+                code, tail = tool(
+                    ["-m", "identification", "fit", str(collect_log), "--effects", ",".join(final),
+                     "-o", str(refit_path)],
+                    args.tool_timeout,
+                )  # fmt: skip
+                steps["fit_effects"] = {
+                    "status": "ran" if code == 0 else "failed",
+                    "exit_status": code,
+                    "effects": final,
+                    "last_line": tail,
+                }
+                if code == 0:
+                    refitted = json.loads(refit_path.read_text())
+                    steps["fit_effects"]["relative_error"] = relative_errors(refitted, truth, name, values)
+                    params_path = refit_path
     else:
         for s in ("fit", "diagnose"):
             steps[s] = {"status": "not run: python -m identification is not installed in this checkout"}
 
-    # 4. Tuning, before (datasheet) and after (fitted).
+    # 4. Tuning, before (datasheet) and after (fitted, with the effects diagnose named).
     controllers = {}
     tune_args = ["--kind", args.kind, "--shape", "sine", "--amplitude-mm", str(args.amplitude_mm),
                  "--period", str(args.period), "--quiet", *args.tune_extra.split()]  # fmt: skip
@@ -251,6 +275,7 @@ def main(argv=None) -> int:
             steps[f"tune_{label}"] = {
                 "status": "ran" if code == 0 else "failed",
                 "exit_status": code,
+                "params": params.name,
                 "last_line": tail,
             }
             if code == 0:
