@@ -140,7 +140,9 @@ def main():
         "quick": args.quick,
         "start_loss_jax": jax_check,
         "start_loss_numpy": np_check,
-        "rel_errors": {k: res.values[k] / truth[k] - 1 for k in res.free},
+        # the rest offset is not in the truth: with the grid on the rest (x_phase 0) it is 0
+        "rel_errors": {k: res.values[k] / truth[k] - 1 for k in res.free if k in truth},
+        "x_zero_m": res.values.get("x_zero"),
         "note": "synthetic rig; weights of the final tsa-jax fit used for both; JAX float64",
     }
     print(f"speedup {results['speedup']:.1f}x (target >= 10), tsa-jax wall {fit_wall:.1f} s (target <= 30)")
