@@ -11,6 +11,7 @@ import tsa_jax as T
 from tsa_jax.logs import Log
 
 from ._fitlogs import FIT_SUBSTEPS
+from ._locate import CHANNELS
 from ._tsa import TSAFitModel
 
 
@@ -35,7 +36,7 @@ def replay_nrmse(measured: Log, predicted: Log) -> dict[str, float]:
     (DESIGN.md section 5's `val_nrmse`, of an open-loop replay rather than of
     windows started from the data). A channel that does not vary gets inf."""
     out = {}
-    for c in ("theta", "i", "x", "f"):
+    for c in CHANNELS:
         m, e = getattr(measured, c), getattr(predicted, c) - getattr(measured, c)
         sd = float(np.std(m))
         out[c] = float(np.sqrt(np.mean(e**2)) / sd) if sd > 0 else float("inf")
