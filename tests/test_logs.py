@@ -102,14 +102,17 @@ def test_ragged_row(tmp_path):
 def test_non_finite_value(tmp_path, bad):
     rows = _rows()
     rows[4] = rows[4].replace(",1.0,", f",{bad},")
-    _error(L.NonFiniteError, _write(tmp_path, rows), 5, "u_V")
+    e = _error(L.NonFiniteError, _write(tmp_path, rows), 5, "u_V")
+    # the value as a user wrote it, not numpy's repr (np.float64(nan))
+    assert f"value {float(bad)} is not finite" in str(e)
 
 
 @pytest.mark.parametrize("t2", ["0.01", "0.005"])
 def test_time_not_increasing(tmp_path, t2):
     rows = _rows()
     rows[2] = t2 + rows[2][4:]
-    _error(L.NonIncreasingTimeError, _write(tmp_path, rows), 3, "t_s")
+    e = _error(L.NonIncreasingTimeError, _write(tmp_path, rows), 3, "t_s")
+    assert f"time {float(t2)} does not exceed the previous 0.01" in str(e)
 
 
 def test_sample_rate_disagrees_with_sidecar(tmp_path):

@@ -321,13 +321,15 @@ def check_arrays(path, data: dict[str, np.ndarray], meta: LogMeta) -> None:
     for c, a in data.items():
         bad = np.flatnonzero(~np.isfinite(a))
         if bad.size:
-            raise NonFiniteError(path, int(bad[0]) + 1, c, f"value {a[bad[0]]!r} is not finite")
+            raise NonFiniteError(path, int(bad[0]) + 1, c, f"value {float(a[bad[0]])} is not finite")
     t = data["t_s"]
     steps = np.diff(t)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         k = int(bad[0])
-        raise NonIncreasingTimeError(path, k + 2, "t_s", f"time {t[k + 1]!r} does not exceed the previous {t[k]!r}")
+        raise NonIncreasingTimeError(
+            path, k + 2, "t_s", f"time {float(t[k + 1])!r} does not exceed the previous {float(t[k])!r}"
+        )
     if steps.size:
         expected = 1.0 / meta.sample_rate_hz
         median = float(np.median(steps))
