@@ -113,6 +113,7 @@ def _fit(args) -> int:
     from ._fitlogs import BASELINE_FREE, fit_logs, params_document
 
     logs = [read_log(p) for p in args.logs]
+    _refuse_twice(args.logs, logs)
     effects = _names(args.effects, T.EFFECT_NAMES, "effect")
     free = _names(args.free, [n for n in T.SPECS if n != "p0"], "parameter") or BASELINE_FREE
     start = read_params(args.start)["values"] if args.start else None
@@ -135,6 +136,16 @@ def _fit(args) -> int:
     _print_table(result)
     print(f"wrote {args.output}")
     return 0
+
+
+def _refuse_twice(paths, logs) -> None:
+    """One recording given twice (by name or as a copy) would count its samples
+    twice, narrowing its standard errors by sqrt(2): refused, naming both."""
+    first = {}
+    for path, log in zip(paths, logs, strict=True):
+        seen = first.setdefault(log.fingerprint(), path)
+        if seen is not path:
+            raise ValueError(f"{path} holds the same samples as {seen}: give each log once")
 
 
 def _print_table(result) -> None:

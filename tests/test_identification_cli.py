@@ -212,6 +212,19 @@ def test_non_increasing_time_exits_2(short_log, tmp_path, capsys):
     _one_line_error(capsys, ["fit", str(bad), "-o", str(tmp_path / "p.json")], "row 11", "t_s")
 
 
+def test_one_log_given_twice_exits_2_before_any_work(short_log, tmp_path, capsys, monkeypatch):
+    import identification._fitlogs as F
+
+    monkeypatch.setattr(F, "fit_logs", lambda *a, **k: pytest.fail("fitted a log given twice"))
+    copy = tmp_path / "copy.csv"
+    copy.write_text(short_log.read_text())
+    copy.with_suffix(".json").write_text(short_log.with_suffix(".json").read_text())
+    out = tmp_path / "p.json"
+    for second in (short_log, copy):  # by name, and as a copy under another
+        _one_line_error(capsys, ["fit", str(short_log), str(second), "-o", str(out)], "the same samples as")
+    assert not out.exists()
+
+
 def test_unknown_option_values_exit_2(short_log, tmp_path, capsys):
     _one_line_error(
         capsys,
