@@ -172,6 +172,8 @@ def _print_table(result) -> None:
     for n in names:
         if unc and not unc.identifiable.get(n, True):
             print(f"  {n}: {unc.reasons[n]}")
+        elif unc and n in unc.widened:
+            print(f"  {n}: {unc.widened[n]}")
     if unc and unc.null_directions:
         for d in unc.null_directions:
             print("near-null direction:", ", ".join(f"{k} {v:+.2f}" for k, v in d.items()))

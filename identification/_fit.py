@@ -409,6 +409,9 @@ class FitResult:
     sigma: np.ndarray  # (logs, C) noise standard deviation per channel, final weighting
     uncertainty: object = None
     start: dict = dataclasses.field(default_factory=dict)
+    # the other descents' optima, (start name, problem, y, sigma) each, which
+    # `_optima.rival_optimum` weighs against this one
+    others: list = dataclasses.field(default_factory=list)
     # filled in by `fit_logs` for the TSA rig
     effects: tuple = ()
     logs: list = dataclasses.field(default_factory=list)
@@ -634,6 +637,7 @@ def fit(
             **({"nll": {START_NAMES[t[1]]: t[0] for t in tried}} if len(tried) > 1 else {}),
             **({"revived": revived} if revived else {}),
         },
+        others=[(START_NAMES[t[1]], *t[2][:3]) for t in tried if t[2] is not kept[2]],
     )
 
 

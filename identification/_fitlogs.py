@@ -18,6 +18,7 @@ from tsa_jax.paramsfile import to_document
 
 from ._fit import DEFAULT_OPTIONS, FitOptions, FitResult, fit, values_of
 from ._ktau import fit_k_tau
+from ._optima import rival_optimum, widen
 from ._tsa import TSAFitModel, rest_offset_names
 from ._uncertainty import STDERR_METHODS, uncertainty
 from ._unhidden import unhidden
@@ -97,6 +98,10 @@ def fit_logs(
         result.p0_stderr = _p0_stderr(result)
         for name, reason in held.items():
             result.uncertainty.mark_unresolved(name, reason)
+        # after the held ones, which no optimum moves
+        result.rival = rival_optimum(result, np.stack([d.quanta for d in datas]))
+        relative = {n for n, c in zip(result.problem.free, result.problem.coords, strict=True) if c[0] == "log"}
+        widen(result.uncertainty, result.values, result.rival, relative)
     for pl, name in zip(result.per_log, rest_offset_names(len(logs)), strict=False):
         pl["x_zero"] = result.values[name]
         pl["x_zero_stderr"] = result.uncertainty.stderr.get(name) if with_uncertainty else None
@@ -118,6 +123,13 @@ def _p0_stderr(result: FitResult) -> float | None:
         return None  # depends on a parameter the data say nothing about
     gz = g[idx]
     return float(math.sqrt(max(gz @ unc.cov_z @ gz, 0.0)))
+
+
+def _rival_json(rival: dict | None) -> dict | None:
+    """`rival_optimum`'s record as JSON has it (a z that is not finite: null)."""
+    if rival is None:
+        return None
+    return {**rival, "z": rival["z"] if math.isfinite(rival["z"]) else None}
 
 
 def params_document(result: FitResult) -> dict:
@@ -169,6 +181,9 @@ def params_document(result: FitResult) -> dict:
         # log parameters the start and the optimum had near zero, descended again from their scale (null: none)
         "revived": result.start.get("revived"),
         "second_path": result.second_path,
+        # the other start's optimum, nearest in likelihood, and Vuong's z of it
+        # against this one over the windows (null: one start descended)
+        "rival_optimum": _rival_json(getattr(result, "rival", None)),
         # how `stderr` was taken (`identification.uncertainty`'s method)
         "stderr_method": result.stderr_method,
     }

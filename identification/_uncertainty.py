@@ -48,6 +48,8 @@ class Uncertainty:
     # their Gauss-Newton step -(A^T A)^-1 A^T r from the point given: how far
     # the optimum of the linearised problem lies (0 at a converged fit)
     step_z: np.ndarray
+    # name -> why its error was widened past the curvature's (`_optima.widen`)
+    widened: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def mark_unresolved(self, name: str, reason: str) -> None:
         """A parameter held (not fitted) because the data cannot resolve it."""
@@ -61,6 +63,7 @@ class Uncertainty:
             "rel_stderr": {k: (v if math.isfinite(v) else None) for k, v in self.rel_stderr.items()},
             "not_identifiable": {k: self.reasons[k] for k, ok in self.identifiable.items() if not ok},
             "null_directions": self.null_directions,
+            "widened": dict(self.widened),
         }
 
 
