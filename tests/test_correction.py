@@ -42,17 +42,26 @@ def test_a_bump_or_a_constant_is_no_ramp():
     assert hinge(X, 50.0 * X) is None
 
 
-def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path):
+def test_the_correction_plot_draws_the_ramp_it_was_read_by(tmp_path, monkeypatch):
     import matplotlib.image as mpimg
 
-    from identification._plots_diagnose import plot_correction
+    import identification._plots_diagnose as P
 
+    figs = []
+    monkeypatch.setattr(P.plt, "close", figs.append)
     profile = _smooth(0.3 - 180.0 * np.maximum(X - 0.011, 0))
     ramp = hinge(X, profile)
     d = {"grid": X, "profile": profile, "variable": "x", "unit": "N", "active_range": [ramp["knee"], X[-1]], **ramp}
-    path = plot_correction(tmp_path, {"groups": {"load_static": d}})
+    path = P.plot_correction(tmp_path, {"groups": {"load_static": d}})
     assert path == tmp_path / "correction.png"
     assert mpimg.imread(path).shape[:2] == (int(2.8 * 110), 8 * 110)
+    ((ax,),) = [f.axes for f in figs]
+    # the dashed ramp: the hinge's own curve, with its knee (mm) in the legend
+    (dashed,) = [line for line in ax.lines if line.get_linestyle() == "--"]
+    np.testing.assert_allclose(dashed.get_xdata(), 1e3 * X)
+    np.testing.assert_allclose(dashed.get_ydata(), P.ramp_curve(X, ramp))
+    assert f"ramp, knee {1e3 * ramp['knee']:.1f} mm" in [t.get_text() for t in ax.get_legend().get_texts()]
+    assert ramp["knee"] == pytest.approx(0.011, abs=7e-4)
 
 
 def test_the_correction_plot_draws_friction_as_the_friction_it_adds(tmp_path, monkeypatch):

@@ -88,10 +88,15 @@ def test_equation_error_start_outside_the_bounds_is_dropped(short_log, monkeypat
     free = tuple(n for n in BASELINE_FREE if n != "L_a")
     monkeypatch.setattr(TSAFitModel, "initial_guess", lambda self, d, v: dict(guess))
     opts = dataclasses.replace(DEFAULT_OPTIONS, progress=False, max_steps=5, reweight=False)
+    seen = []  # every start the fit builds a point from
+    real = F.initial_point
+    monkeypatch.setattr(F, "initial_point", lambda p, c, *a, **k: (seen.append(dict(c)), real(p, c, *a, **k))[1])
     res = fit(models, datas, free, values, opts)
     assert len(res.start["scores"]) == n_starts
-    if res.start["chosen"] == "equation error":
-        assert res.start["values"]["k_s"] < 1e7
+    assert seen and all(c["k_s"] < 1e7 for c in seen)
+    if n_starts == 2:  # the estimates inside the bounds, taken as estimated
+        k_s = guess["k_s"] if guess["k_s"] < 1e7 else values["k_s"]
+        assert any(c["R"] == guess["R"] and c["k_s"] == k_s for c in seen)
 
 
 def test_warm_up_holds_the_string_and_guide(short_log, monkeypatch):

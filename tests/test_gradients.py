@@ -64,8 +64,13 @@ def _check(problem, name):
     scale = max(abs(value), T.SPECS[name].scale)
     h = FD_STEP.get(name, 1e-3) * scale
     fd = central_difference(lambda v: float(loss(params.replace(**{name: v}))), value, h)
-    if abs(g) * scale < 1e-7 * float(loss(params)):
-        pytest.skip(f"derivative w.r.t. {name} is tiny here ({g:.3g})")
+    tiny = 1e-7 * float(loss(params)) / scale
+    if abs(fd) < tiny:
+        # the loss barely depends on it here: the derivative must say so too
+        # (judged on the differences, so that a gradient lost to a missing
+        # dependence fails rather than skips)
+        assert abs(g) < tiny, (g, fd)
+        return
     assert g == pytest.approx(fd, rel=1e-5), (g, fd)
 
 

@@ -219,7 +219,10 @@ def test_ticker_real_clock_keeps_the_grid():
     tk = Ticker(0.005, spin_s=2e-4)
     tk.start()
     ticks = [tk.wait() for _ in range(20)]
-    assert [t.k for t in ticks] == list(range(20)) or tk.skipped > 0  # a loaded machine may skip
+    # a loaded machine may skip ticks, but never leaves the grid
+    ks = [t.k for t in ticks]
+    assert ks[0] == 0 and all(b > a for a, b in zip(ks, ks[1:], strict=False)) and ks[-1] == 19 + tk.skipped
+    assert all(t.t_sched == pytest.approx(0.005 * t.k, abs=1e-12) for t in ticks)
     assert all(t.t_wake >= t.t_sched for t in ticks)
 
 

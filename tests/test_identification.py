@@ -73,13 +73,21 @@ def test_params_document_follows_the_schema(recovery):
 
 
 def test_k_tau_follows_the_string_model(recovery):
+    """K_tau(x) = alpha + beta exp(-gamma x) against the true helix's torque over
+    force, theta r^2 / p with p = p0 - x, along the noise-free run, binned in x."""
     result, truth, _ = recovery
     k = result.k_tau
-    x = np.linspace(*k["quality"]["x_range_m"], 5)
+    clean, _ = generate(SynthConfig(rig=RIG, values=TRUTH, duration_s=60.0, seed=101, noise_scale=0.0))
+    lo, hi = k["quality"]["x_range_m"]
+    edges = np.linspace(lo, hi, 6)
+    which = np.digitize(clean.x, edges) - 1
+    ratio = clean.theta * truth["r"] ** 2 / (truth["p0"] - clean.x)
+    x = np.array([clean.x[which == b].mean() for b in range(5)])
+    want = np.array([ratio[which == b].mean() for b in range(5)])
     curve = k["alpha"] + k["beta"] * np.exp(-k["gamma"] * x)
-    assert np.all(curve > 0)
-    # torque over force of the helix, theta r^2 / p, grows with the stroke
-    assert curve[-1] > curve[0]
+    # it grows with the stroke (the helix winds tighter), by far more than the tolerance
+    assert want[-1] / want[0] - 1 > 0.3
+    np.testing.assert_allclose(curve, want, rtol=0.03)
 
 
 def test_a_fit_whose_window_corrections_hide_a_held_load_is_made_again():

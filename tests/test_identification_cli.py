@@ -162,14 +162,15 @@ def test_fit_descends_from_both_starts_unless_told_one(short_log, tmp_path):
     assert docs[False]["start_nll"] is None and docs[False]["start"] in START_NAMES
     nll = docs[True]["start_nll"]
     assert sorted(nll) == sorted(START_NAMES) and all(np.isfinite(v) for v in nll.values())
-    other = next(n for n in START_NAMES if n != docs[True]["start"])
-    assert nll[docs[True]["start"]] < nll[other] + START_TIE
     # the start that scores better is the one the single descent took, and it
     # is kept unless the other is likelier past the tie
-    if nll[other] < nll[docs[False]["start"]] - START_TIE:
-        assert docs[True]["start"] == other
-    else:
-        assert docs[True]["start"] == docs[False]["start"]
+    first = docs[False]["start"]
+    other = next(n for n in START_NAMES if n != first)
+    assert docs[True]["start"] == (other if nll[other] < nll[first] - START_TIE else first)
+    # the start not kept is the rival weighed against the kept one; one descent, none
+    rival = docs[True]["rival_optimum"]
+    assert rival["start"] == next(n for n in START_NAMES if n != docs[True]["start"])
+    assert docs[False]["rival_optimum"] is None
 
 
 def test_simulate_accepts_a_minimal_params_file(short_log, tmp_path, capsys):

@@ -50,7 +50,12 @@ def test_batch_sharded_over_two_cpu_devices_equals_one_device():
     np.testing.assert_allclose(two["max_err"], one["max_err"], rtol=1e-9)
 
 
-def test_tune_writes_a_controller_the_numpy_runtime_loads(tmp_path, capsys):
+def test_tune_writes_a_controller_the_numpy_runtime_loads(tmp_path, capsys, monkeypatch):
+    import tsa_jax.tune._search as S
+
+    seen = {}  # the problem the command built, and how it searched it
+    real = S.tune
+    monkeypatch.setattr(S, "tune", lambda problem, **kw: (seen.update(problem=problem, **kw), real(problem, **kw))[1])
     out = tmp_path / "controller.json"
     # the gradient refinement is tested below on its own (compiling it is what costs)
     argv = [
@@ -71,7 +76,16 @@ def test_tune_writes_a_controller_the_numpy_runtime_loads(tmp_path, capsys):
     assert run(main, argv) == 0
     doc = json.loads(out.read_text())
     assert doc["schema"] == "tsa-controller/1" and doc["kind"] == "arc"
-    assert doc["tuning"]["score"] <= doc["tuning"]["default_score"]
+    # without refinement, the file's gains are the batch's best, as scored again
+    problem = seen["problem"]
+    cands = S.candidates(problem, 6, seed=seen["seed"])
+    J, _ = S.evaluate_gain_sets(problem, cands, progress=False)
+    score = S._aggregate(np.where(np.isfinite(J), J, np.inf))
+    best = int(np.argmin(score))
+    assert doc["tuning"]["score"] == pytest.approx(score[best], rel=1e-6)
+    assert doc["tuning"]["default_score"] == pytest.approx(score[0], rel=1e-6)
+    assert doc["tuning"]["source"] == ("default" if best == 0 else "search")
+    assert doc["gains"] == pytest.approx({k: float(v[best]) for k, v in cands.items()}, rel=1e-12)
     assert doc["tuning"]["closed_loops"] == 12
     assert len(doc["tuning"]["max_err_mm"]) == 2
     ctrl = load_controller(out)
