@@ -1201,3 +1201,52 @@ def test_a_correction_that_no_longer_clears_its_margin_after_a_withdrawal_is_not
     assert "the correction itself adds -0.2 % to it" in summary
     assert "but the validation span does not go there (its load position stays within" in summary
     assert "No catalogue effect" not in summary and "No missing physics" not in summary
+
+
+def test_the_first_effect_is_replaced_by_the_leader_that_beats_the_pair(monkeypatch):
+    """`_replace_first`, the floating step (the slow pair tests' logs no longer
+    reach it): each other leader inside its bounds is refitted beside the
+    second from its own refit with the second's parameters from the pair; the
+    one taken beats the pair by ACCEPT_REL and the second alone by SECOND_REL,
+    physical, the lowest validation loss of those that do."""
+    a, b = "nonlinear_stiffness", "asymmetric_friction"
+    leaders = (a, b, "radius_growth", "deadzone", "sensor_delay")
+    # (values beside the baseline's guide friction, which the asymmetry is read against)
+    stage = lambda effects, values, loss: S.Stage(effects, None, {"f_c": 0.3, **values}, {"val_loss": loss})  # noqa: E731
+    singles = {
+        (a,): stage((a,), {"kappa": 5000.0}, 1.0),
+        (b,): stage((b,), {"f_asym": 0.1}, 0.9),
+        ("radius_growth",): stage(("radius_growth",), {"rho": 0.002}, 0.95),
+        ("deadzone",): stage(("deadzone",), {"u_dz": 0.3}, 0.97),
+        ("sensor_delay",): stage(("sensor_delay",), {"d": -0.01}, 0.5),  # a negative delay: not a start
+    }
+    pair = stage((a, b), {"kappa": 5000.0, "f_asym": 0.12}, 0.8)
+
+    def run(losses, moved=None):
+        starts = {}
+
+        def refit(models, datas, free, start, effects, *args, **kw):
+            starts[effects[0]] = dict(start)
+            values = {**start, **((moved or {}).get(effects[0], {}))}
+            return stage(effects, values, losses[effects[0]])
+
+        monkeypatch.setattr(D, "_refit", refit)
+        got = D._replace_first(None, None, (), a, b, pair, leaders, singles, None, None, None, 0)
+        return got, starts
+
+    got, starts = run({"radius_growth": 0.70, "deadzone": 0.75})
+    assert got[0] == "radius_growth" and got[1].val["val_loss"] == 0.70
+    # the first, the second and the leader outside its bounds were not refitted
+    assert set(starts) == {"radius_growth", "deadzone"}
+    assert starts["radius_growth"] == {"f_c": 0.3, "rho": 0.002, "f_asym": 0.12}  # the second's size from the pair
+    # an unphysical refit is not taken: its radius growth past its bound
+    got, _ = run({"radius_growth": 0.70, "deadzone": 0.75}, moved={"radius_growth": {"rho": 0.5}})
+    assert got[0] == "deadzone"
+    # the margins: over the pair by ACCEPT_REL, over the second alone by SECOND_REL
+    just = pair.val["val_loss"] * (1 - ACCEPT_REL)
+    assert run({"radius_growth": just * 1.0001, "deadzone": 0.9})[0] is None
+    assert run({"radius_growth": just * 0.9999, "deadzone": 0.9})[0][0] == "radius_growth"
+    strong = stage((b,), {"f_asym": 0.1}, 0.70 / (1 - SECOND_REL))
+    monkeypatch.setitem(singles, (b,), strong)
+    assert run({"radius_growth": 0.70 * 1.0001, "deadzone": 0.9})[0] is None
+    assert run({"radius_growth": 0.70 * 0.9999, "deadzone": 0.9})[0][0] == "radius_growth"
