@@ -105,8 +105,9 @@ def widen(unc, values: dict, rival: dict | None, relative=(), rel_threshold: flo
             continue
         names.append(n)
         why = (
-            f"the fit from the {rival['start']} start ended at {rival['values'][n]:.4g}, and the log does not tell "
-            f"that optimum from this one (Vuong z {rival['z']:.2f} over the windows); the error is half the distance"
+            f"the fit from the {rival['start']} start ended at {rival['values'][n]:.6g} (this one at {values[n]:.6g}), "
+            f"and the log does not tell the two optima apart (Vuong z {rival['z']:.2f} over the windows); the error "
+            "is half the distance"
         )
         rel = gap / 2.0 / abs(values[n]) if values[n] != 0 else math.inf
         unc.rel_stderr[n] = rel
