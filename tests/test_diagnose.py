@@ -1102,7 +1102,11 @@ def test_a_better_optimum_of_the_model_without_effects_becomes_the_final_fit(mon
     # before: the baseline's residuals; after: the refit's, 5 % more resistance
     scored = np.isfinite(seen["before"])
     assert np.array_equal(scored, np.isfinite(seen["after"]))
-    assert np.max(np.abs(seen["after"][scored] - seen["before"][scored])) > 0
+    # 5 % more resistance slows the motor: the twist, predicted to a few
+    # mrad by the baseline, drifts tens of times further
+    b, a = seen["before"][:, 0], seen["after"][:, 0]
+    twist = np.isfinite(b)
+    assert np.sqrt(np.mean((a - b)[twist] ** 2)) > 10 * np.sqrt(np.mean(b[twist] ** 2))
 
 
 def test_a_withdrawal_whose_refit_leaves_another_effect_unphysical_is_not_taken(monkeypatch):
