@@ -1,11 +1,13 @@
 """Another start's optimum that the log cannot tell from the kept one.
 
-The fit descends from two starts. Where they end at different optima whose
-likelihoods the log barely tells apart, the curvature at the kept one says
-nothing of the other: on rig 8004 of the blind benchmark's kind (six sensor
-draws) the two optima lay 25-45 % apart in k_s, 3e-4 to 1.2e-3 apart in
-negative log-likelihood per scored sample, while the sandwich gave k_s
-errors of 0.4-5.6 %, and the truth lay between the two in five of the six.
+The fit descends from two starts. Where they end at different optima that
+the log does not tell apart, the curvature at the kept one says nothing of
+the other, and the errors must reach it. Measured (experiments/fit_rival.py,
+synthetic rigs): on 24 random rigs the other optimum was told apart wherever
+it lay far off (k_s 15-34 % from the truth, z 2.5-3.9, the kept one within
+1.2 errors of it), and one rig was widened; on six sensor draws of rig 8004
+the nominal start's optimum lay 25-31 % low in k_s every time, told apart
+in five.
 
 The test is Vuong's for two fitted models, with the windows as clusters
 (their residuals are correlated inside a window, as `uncertainty` assumes):
@@ -63,7 +65,7 @@ def vuong_z(kept: np.ndarray, other: np.ndarray) -> float:
 
 
 def rival_optimum(result: FitResult, quanta: np.ndarray) -> dict | None:
-    """The other start's optimum nearest in likelihood to `result`'s (`z` the
+    """The other start's optimum nearest in likelihood to `result`'s (|z| the
     least), weighed: {"start", "z", "nll_per_sample" (the other's excess),
     "values" (its free parameters)}; None where only one start descended.
     `quanta` (logs, C) as `reweight`'s."""
