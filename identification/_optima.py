@@ -5,7 +5,7 @@ the log does not tell apart, the curvature at the kept one says nothing of
 the other, and the errors must reach it. Measured (experiments/fit_rival.py,
 synthetic rigs): on 24 random rigs the other optimum was told apart wherever
 it lay far off (k_s 15-34 % from the truth, z 2.5-3.9, the kept one within
-1.2 errors of it), and one rig was widened; on six sensor draws of rig 8004
+1.2 errors of the truth), and one rig was widened; on six sensor draws of rig 8004
 the nominal start's optimum lay 25-31 % low in k_s every time, told apart
 in five.
 
