@@ -143,9 +143,10 @@ def _refuse_twice(paths, logs) -> None:
     twice, narrowing its standard errors by sqrt(2): refused, naming both."""
     first = {}
     for path, log in zip(paths, logs, strict=True):
-        seen = first.setdefault(log.fingerprint(), path)
-        if seen is not path:
-            raise ValueError(f"{path} holds the same samples as {seen}: give each log once")
+        fingerprint = log.fingerprint()
+        if fingerprint in first:
+            raise ValueError(f"{path} holds the same samples as {first[fingerprint]}: give each log once")
+        first[fingerprint] = path
 
 
 def _print_table(result) -> None:

@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from ._fit import FitResult, residuals, reweight, values_of
+from ._uncertainty import REL_THRESHOLD, too_uncertain
 
 # |z| under which the log does not tell two optima apart (two-sided 5 %)
 RIVAL_Z = 2.0
@@ -89,7 +90,7 @@ def rival_optimum(result: FitResult, quanta: np.ndarray) -> dict | None:
     return best
 
 
-def widen(unc, values: dict, rival: dict | None, relative=(), rel_threshold: float = 0.5) -> list[str]:
+def widen(unc, values: dict, rival: dict | None, relative=(), rel_threshold: float = REL_THRESHOLD) -> list[str]:
     """Widen `unc`'s errors (`Uncertainty`, in place) for a `rival` optimum the
     log does not tell apart (|z| < RIVAL_Z): each identifiable parameter of
     `values` the rival puts more than two errors away gets half the distance;
@@ -115,7 +116,7 @@ def widen(unc, values: dict, rival: dict | None, relative=(), rel_threshold: flo
         unc.rel_stderr[n] = rel
         if n in relative and rel > rel_threshold:
             unc.stderr[n], unc.identifiable[n] = None, False
-            unc.reasons[n] = f"relative standard error {rel:.3g} > {rel_threshold}: {why}"
+            unc.reasons[n] = f"{too_uncertain(rel, rel_threshold)}: {why}"
         else:
             unc.stderr[n] = gap / 2.0
         unc.widened[n] = why

@@ -105,6 +105,16 @@ def channel_meat(A: np.ndarray, r: np.ndarray, channel: np.ndarray, taus, dof_ra
     return meat
 
 
+# above this relative standard error (of a parameter fitted in log
+# coordinates) a parameter is said not identifiable
+REL_THRESHOLD = 0.5
+
+
+def too_uncertain(rel: float, threshold: float = REL_THRESHOLD) -> str:
+    """The reason given for a relative standard error `rel` past `threshold`."""
+    return f"relative standard error {rel:.3g} > {threshold}"
+
+
 # `uncertainty`'s methods; the fit command takes the first (`fit_logs`'s default)
 STDERR_METHODS = ("hessian", "cluster", "gn", "channels")
 
@@ -134,7 +144,7 @@ def _exact_bread(problem, y, residual, info, active, blind) -> np.ndarray:
 
 
 def uncertainty(
-    result: FitResult, rel_threshold: float = 0.5, null_ratio: float = 1e-9, method: str = "cluster"
+    result: FitResult, rel_threshold: float = REL_THRESHOLD, null_ratio: float = 1e-9, method: str = "cluster"
 ) -> Uncertainty:
     """Standard errors of `result.free` (physical units): `method` "cluster" (the
     sandwich over windows, default), "gn" (s^2 tau (A^T A)^-1), "channels"
@@ -146,7 +156,13 @@ def uncertainty(
 
 
 def uncertainty_at(
-    problem, y, values: dict, scored: int, rel_threshold: float = 0.5, null_ratio: float = 1e-9, method="cluster"
+    problem,
+    y,
+    values: dict,
+    scored: int,
+    rel_threshold: float = REL_THRESHOLD,
+    null_ratio: float = 1e-9,
+    method="cluster",
 ) -> Uncertainty:
     """`uncertainty` of the parameters active in `problem` (its mask) at the
     solution `y = (z, nu)`, whose physical values are `values`; `scored`: the
@@ -250,7 +266,7 @@ def uncertainty_at(
                 "in a near-null direction of the information (see null_directions)",
             )
         elif transform == "log" and se_z[j] > rel_threshold:
-            ident[name], reasons[name] = False, f"relative standard error {rel[name]:.3g} > {rel_threshold}"
+            ident[name], reasons[name] = False, too_uncertain(rel[name], rel_threshold)
         else:
             ident[name], reasons[name] = True, ""
         stderr[name] = float(se) if ident[name] else None
@@ -272,4 +288,12 @@ def uncertainty_at(
     )
 
 
-__all__ = ["STDERR_METHODS", "Uncertainty", "channel_meat", "uncertainty", "uncertainty_at"]
+__all__ = [
+    "REL_THRESHOLD",
+    "STDERR_METHODS",
+    "Uncertainty",
+    "channel_meat",
+    "too_uncertain",
+    "uncertainty",
+    "uncertainty_at",
+]
