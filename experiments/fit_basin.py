@@ -53,11 +53,10 @@ from tsa_jax.synth import generate  # noqa: E402
 ALONG = ("J", "r")  # moved along the held fits with k_s
 
 
-def held(log, free, param: str, value: float, options):
-    """The fit of `log` with `param` held at `value`, the rest descending from
-    the free fit `free`'s optimum with its window corrections (`y0`), the
-    same weights (no reweighting)."""
-    models, datas = models_for([log], free.effects)
+def held(models, datas, free, param: str, value: float, options):
+    """The fit of the log of `models`, `datas` (`models_for`'s) with `param`
+    held at `value`, the rest descending from the free fit `free`'s optimum
+    with its window corrections (`y0`), the same weights (no reweighting)."""
     start = {**{n: v for n, v in free.values.items() if n != "p0"}, param: value}
     mask = np.array([0.0 if n == param else 1.0 for n in free.free])
     one = dataclasses.replace(options, every_start=False)
@@ -75,8 +74,9 @@ def basin(log, offsets, substeps) -> dict:
     se_z, s2tau = pooled_error(I.uncertainty(free, method="gn"), "k_s")
     k = free.values["k_s"]
     points, slopes = [], {n: [] for n in ALONG}
+    models, datas = models_for([log], free.effects)
     for c in offsets:
-        res = held(log, free, "k_s", k * math.exp(c * se_z), opts)
+        res = held(models, datas, free, "k_s", k * math.exp(c * se_z), opts)
         points.append((c, sum_of_squares(res) - base))
         for n in ALONG:  # d log n per d log k_s, at this offset
             slopes[n].append((c * se_z, math.log(res.values[n] / free.values[n])))
